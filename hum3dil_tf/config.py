@@ -1,0 +1,90 @@
+"""Frozen dataclass configs and named presets ("paper", "small").
+
+A CLI flag maps to one field; `dataclasses.replace` derives variants (ablations, tiny test configs).
+"""
+
+import dataclasses
+from typing import Tuple
+
+BACKBONES = ("transformer", "pointnet", "pointnet++")
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+    """The HUM3DIL network.
+
+    crop_height_px, crop_width_px: size the camera crop is resized to before the U-Net.
+    max_points: N_p^max, the number of point tokens (shuffle and trim, or pad with a mask).
+    unet_filters: encoder widths; the decoder mirrors them (paper: 32, 64, 128, 256).
+    feature_dim: D_f, channels of the U-Net feature map F sampled at each point.
+    fourier_dim: D_p, length of the Random Fourier Features of a point (B is 3 x D_p/2).
+    fourier_sigma: standard deviation of the entries of B (paper: 10).
+    embed_dim: D0, width of the tokens and of the Transformer.
+    """
+
+    crop_height_px: int = 128
+    crop_width_px: int = 64
+    max_points: int = 1024
+    unet_filters: Tuple[int, ...] = (32, 64, 128, 256)
+    feature_dim: int = 32
+    fourier_dim: int = 64
+    fourier_sigma: float = 10.0
+    embed_dim: int = 256
+    num_layers: int = 4
+    num_heads: int = 8
+    mlp_dim: int = 1024
+    dropout: float = 0.0
+    num_joints: int = 14
+    # Ablation switches (paper Table 3).
+    use_rgb: bool = True
+    use_depth: bool = True
+    use_rff: bool = True
+    backbone: str = "transformer"
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.backbone not in BACKBONES:
+            raise ValueError(f"backbone: expected one of {BACKBONES}, got {self.backbone!r}")
+        if self.fourier_dim % 2:
+            raise ValueError(f"fourier_dim: expected an even number, got {self.fourier_dim}")
+        if self.embed_dim % self.num_heads:
+            raise ValueError(
+                f"embed_dim ({self.embed_dim}) must be divisible by num_heads ({self.num_heads})")
+        if self.num_joints != 14:
+            raise ValueError(f"num_joints: expected 14 (WOD keypoints), got {self.num_joints}")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation. lr_decay_rate is applied once per epoch (exponential decay, staircase)."""
+
+    lambda_2d: float = 0.01
+    batch_size: int = 16
+    frac_3d: float = 0.25
+    epochs: int = 50
+    steps_per_epoch: int = 0  # 0: one pass over the 2D-only stream per epoch
+    learning_rate: float = 1e-4
+    lr_decay_rate: float = 0.99
+    seed: int = 0
+    augment: bool = True
+
+    def __post_init__(self):
+        if not 0.0 <= self.frac_3d <= 1.0:
+            raise ValueError(f"frac_3d: expected a fraction in [0, 1], got {self.frac_3d}")
+        if self.batch_size < 1:
+            raise ValueError(f"batch_size: expected >= 1, got {self.batch_size}")
+
+
+PRESETS = {
+    "paper": ModelConfig(),
+    "small": ModelConfig(
+        crop_height_px=64, crop_width_px=32, max_points=256, unet_filters=(8, 16, 32, 64),
+        feature_dim=16, fourier_dim=32, embed_dim=64, num_layers=2, num_heads=4, mlp_dim=128),
+}
+
+
+def get_preset(name: str) -> ModelConfig:
+    """Returns the named ModelConfig preset."""
+    if name not in PRESETS:
+        raise ValueError(f"preset: expected one of {sorted(PRESETS)}, got {name!r}")
+    return PRESETS[name]

@@ -1,0 +1,178 @@
+"""The example schema (DESIGN.md §4): the one place that writes and parses it.
+
+One `tf.train.Example` is one pedestrian seen by one camera. Writers (the synthetic generator,
+the WOD converters) call `encode_example` with plain NumPy values; readers call `parse_example`.
+
+Precision: tf.train.Example holds float32 only. Waymo's global poses (translations of ~1e4 m)
+and UNIX times (~1.5e9 s) do not survive that, so `encode_example` re-centres them, which
+changes nothing physical because only relative poses and time differences matter:
+  * the global frame is shifted so that the frame's vehicle sits at the origin
+    (the translation of `frame/pose` is subtracted from both `frame/pose` and `camera/pose`);
+  * `camera/timing` = [pose_timestamp, shutter, camera_trigger_time, camera_readout_done_time]
+    with pose_timestamp subtracted from the three times (so timing[0] is 0; shutter is a length).
+"""
+
+import json
+import os
+
+import numpy as np
+import tensorflow as tf
+
+# name -> (dtype, fixed length or None for variable length, multiple for variable length)
+FLOAT, INT, BYTES = "float", "int64", "bytes"
+FEATURES = {
+    "id": (BYTES, 1),
+    "subject_id": (BYTES, 1),
+    "image/encoded": (BYTES, 1),
+    "image/crop_box": (FLOAT, 4),
+    "camera/name": (INT, 1),
+    "camera/intrinsic": (FLOAT, 9),
+    "camera/extrinsic": (FLOAT, 16),
+    "camera/width": (INT, 1),
+    "camera/height": (INT, 1),
+    "camera/rolling_shutter_direction": (INT, 1),
+    "camera/pose": (FLOAT, 16),
+    "camera/velocity": (FLOAT, 6),
+    "camera/timing": (FLOAT, 4),
+    "frame/pose": (FLOAT, 16),
+    "lidar/points": (FLOAT, None),  # N*3, vehicle frame, metres; N may be 0
+    "box/3d": (FLOAT, 7),
+    "box/2d": (FLOAT, 4),
+    "keypoints/3d": (FLOAT, 14 * 3),
+    "keypoints/3d_visibility": (INT, 14),
+    "keypoints/2d": (FLOAT, 14 * 2),
+    "keypoints/2d_visibility": (INT, 14),
+}
+
+SHARD_PATTERN = "{prefix}-{index:05d}-of-{count:05d}.tfrecord"
+SPLITS = ("train", "val", "test")
+SCHEMA_VERSION = 1
+
+
+def _recentre(values):
+    """Returns a copy of values with poses and times re-centred (see module docstring)."""
+    values = dict(values)
+    frame_pose = np.asarray(values["frame/pose"], np.float64).reshape(4, 4).copy()
+    camera_pose = np.asarray(values["camera/pose"], np.float64).reshape(4, 4).copy()
+    origin = frame_pose[:3, 3].copy()
+    frame_pose[:3, 3] -= origin
+    camera_pose[:3, 3] -= origin
+    values["frame/pose"], values["camera/pose"] = frame_pose, camera_pose
+    timing = np.asarray(values["camera/timing"], np.float64).copy()
+    t0 = timing[0]
+    timing[[0, 2, 3]] -= t0
+    values["camera/timing"] = timing
+    return values
+
+
+def validate(values):
+    """Checks NumPy values against FEATURES; raises ValueError naming the bad feature."""
+    missing = sorted(set(FEATURES) - set(values))
+    if missing:
+        raise ValueError(f"example is missing features: {missing}")
+    extra = sorted(set(values) - set(FEATURES))
+    if extra:
+        raise ValueError(f"example has unknown features: {extra}")
+    for name, (kind, length) in FEATURES.items():
+        value = values[name]
+        if kind == BYTES:
+            if not isinstance(value, (bytes, str)):
+                raise ValueError(f"{name}: expected bytes or str, got {type(value).__name__}")
+            continue
+        array = np.asarray(value).reshape(-1)
+        if length is None:
+            if array.size % 3:
+                raise ValueError(f"{name}: expected N*3 values, got {array.size}")
+        elif array.size != length:
+            raise ValueError(f"{name}: expected {length} values, got {array.size}")
+        if kind == FLOAT and not np.all(np.isfinite(array)):
+            raise ValueError(f"{name}: expected finite values, got NaN or infinity")
+    for name in ("keypoints/3d_visibility", "keypoints/2d_visibility"):
+        vis = np.asarray(values[name]).reshape(-1)
+        if np.any((vis < 0) | (vis > 2)):
+            raise ValueError(f"{name}: expected values in {{0, 1, 2}}, got {sorted(set(vis))}")
+
+
+def encode_example(values):
+    """Serializes a dict of NumPy values (FEATURES names; poses and times in float64 as WOD
+    gives them) into a tf.train.Example string."""
+    validate(values)
+    values = _recentre(values)
+    feature = {}
+    for name, (kind, _) in FEATURES.items():
+        value = values[name]
+        if kind == BYTES:
+            value = value.encode() if isinstance(value, str) else value
+            feature[name] = tf.train.Feature(bytes_list=tf.train.BytesList(value=[value]))
+        elif kind == INT:
+            ints = np.asarray(value, np.int64).reshape(-1)
+            feature[name] = tf.train.Feature(int64_list=tf.train.Int64List(value=ints))
+        else:
+            floats = np.asarray(value, np.float32).reshape(-1)
+            feature[name] = tf.train.Feature(float_list=tf.train.FloatList(value=floats))
+    return tf.train.Example(features=tf.train.Features(feature=feature)).SerializeToString()
+
+
+def _parse_spec():
+    spec = {}
+    for name, (kind, length) in FEATURES.items():
+        dtype = {FLOAT: tf.float32, INT: tf.int64, BYTES: tf.string}[kind]
+        # Fixed-length features are parsed as variable length so that a wrong size gets
+        # an error naming the feature instead of TensorFlow's generic one.
+        spec[name] = tf.io.VarLenFeature(dtype)
+    return spec
+
+
+PARSE_SPEC = _parse_spec()
+
+
+def parse_example(serialized):
+    """Parses one serialized example into a dict of tensors with their schema shapes:
+    scalars for bytes and single ints, [L] for fixed-length floats, [N, 3] for lidar/points.
+    Raises tf.errors.InvalidArgumentError naming the feature when a size is wrong or a float
+    is not finite."""
+    parsed = tf.io.parse_single_example(serialized, PARSE_SPEC)
+    out = {}
+    for name, (kind, length) in FEATURES.items():
+        value = tf.sparse.to_dense(parsed[name])
+        if length is None:
+            tf.debugging.assert_equal(
+                tf.size(value) % 3, 0, message=f"{name}: expected N*3 values")
+            value = tf.reshape(value, [-1, 3])
+        else:
+            tf.debugging.assert_equal(
+                tf.size(value), length, message=f"{name}: expected {length} values")
+            value = tf.reshape(value, [length])
+            if length == 1:
+                value = value[0]
+        if kind == FLOAT:
+            tf.debugging.assert_all_finite(value, message=f"{name}: expected finite values")
+        out[name] = value
+    return out
+
+
+def shard_path(directory, prefix, index, count):
+    """Path of shard `index` of `count` in directory, e.g. train-00000-of-00004.tfrecord."""
+    return os.path.join(directory, SHARD_PATTERN.format(prefix=prefix, index=index, count=count))
+
+
+def split_files(root, split):
+    """Sorted TFRecord shard paths of `split` under the dataset folder root."""
+    pattern = os.path.join(root, split, "*.tfrecord")
+    return sorted(tf.io.gfile.glob(pattern))
+
+
+def write_dataset_info(root, info):
+    """Writes root/dataset.json (source, counts per split, seed, ...) with the schema version."""
+    info = dict(info, schema_version=SCHEMA_VERSION)
+    with open(os.path.join(root, "dataset.json"), "w") as f:
+        json.dump(info, f, indent=1, sort_keys=True)
+
+
+def read_dataset_info(root):
+    """Reads root/dataset.json; raises FileNotFoundError with a clear message when absent."""
+    path = os.path.join(root, "dataset.json")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{path}: no dataset.json; is {root!r} a hum3dil dataset folder?")
+    with open(path) as f:
+        return json.load(f)
