@@ -1,0 +1,44 @@
+"""A fixed number of point tokens from a variable number of LiDAR points (pure TensorFlow).
+
+The network takes N_p^max point tokens (DESIGN.md §1, step 5): the points are shuffled, then
+trimmed to max_points or zero-padded up to it, with a mask that marks the real ones. The input
+pipeline and the exported serving graph both call `sample_points`, so they agree.
+"""
+
+import tensorflow as tf
+
+
+def sample_points(points, max_points, seed=None):
+    """Shuffles points and trims or zero-pads them to max_points.
+
+    Args:
+      points: [N, 3] float points (any frame, m); N may be 0.
+      max_points: the number of rows returned.
+      seed: None for a random shuffle, or a stateless seed (an int or a shape-[2] integer
+        tensor): the same seed and points give the same result.
+
+    Returns:
+      points [max_points, 3] float32 (real points first, then zero rows) and
+      mask [max_points] float32 (1 for a real point, 0 for padding).
+
+    Raises:
+      ValueError: points is not [N, 3] or max_points < 1.
+    """
+    points = tf.convert_to_tensor(points, dtype_hint=tf.float32)
+    points = tf.cast(points, tf.float32)
+    if points.shape.rank != 2 or points.shape[-1] != 3:
+        raise ValueError(f"points: expected shape [N, 3], got {points.shape}")
+    if max_points < 1:
+        raise ValueError(f"max_points: expected >= 1, got {max_points}")
+    if seed is None:
+        shuffled = tf.random.shuffle(points)
+    else:
+        seed = tf.convert_to_tensor(seed, dtype_hint=tf.int64)
+        if seed.shape.rank == 0:
+            seed = tf.stack([tf.zeros_like(seed), seed])
+        shuffled = tf.random.experimental.stateless_shuffle(points, seed=seed)
+    kept = shuffled[:max_points]
+    count = tf.shape(kept)[0]
+    padded = tf.pad(kept, [[0, max_points - count], [0, 0]])
+    mask = tf.sequence_mask(count, max_points, dtype=tf.float32)
+    return tf.ensure_shape(padded, [max_points, 3]), mask

@@ -1,0 +1,218 @@
+"""Export a trained HUM3DIL model: a SavedModel that TF Serving loads, and ONNX.
+
+Layout (TF Serving's): `EXPORT_ROOT/<name>/<version>/` holds one SavedModel whose
+`serving_default` signature is hum3dil_tf.serve.INPUT_SPECS -> keypoints_3d, keypoints_2d;
+`EXPORT_ROOT/<name>/<version>.onnx` is its ONNX conversion. A version is written into a
+temporary folder beside the target (`.tmp-*`, a name TF Serving ignores) and renamed into
+place, so a server watching `EXPORT_ROOT/<name>/` never sees half of one.
+
+The graph does all the preprocessing (`preprocess`): the crop is resized to the config's
+crop size, the points are trimmed or padded to max_points (`select_points`) and moved into
+the box frame, poses and times are re-centred as in hum3dil_tf.data.schema; the model
+renders the depth image itself. Bad requests get an InvalidArgumentError naming the input
+(TF Serving answers it with HTTP 400):
+  * a wrong rank or inner size (`EnsureShape`), a batch size that differs from image's;
+  * a NaN or infinite value in any float input (padding rows of points_vehicle included);
+  * num_points outside 0..N; a crop box that is empty or does not overlap the image.
+Zero points is a defined request: the model predicts from the image alone (all tokens are
+padding, the depth image is empty). A crop box that overlaps the image only in part is taken
+as given (the crop's pixels are those of the box, e.g. zero-padded beyond the image edge):
+clipping it would no longer match the pixels of the crop.
+
+ONNX: tf2onnx at opset ONNX_OPSET; the ONNX graph keeps the preprocessing but not the input
+checks (tf2onnx drops assertions), so an ONNX Runtime caller must send valid inputs.
+"""
+
+import functools
+import os
+import re
+import shutil
+import tempfile
+
+import keras
+import numpy as np
+import onnxruntime
+import tensorflow as tf
+import tf2onnx
+
+from hum3dil_tf import geometry, serve
+from hum3dil_tf.model import HUM3DIL  # noqa: F401  (registers the model for load_model)
+
+ONNX_OPSET = 17
+ONNX_TOLERANCE = 1e-4
+TIME_KEYS = ("pose_timestamp", "camera_trigger_time", "camera_readout_done_time")
+
+
+def load_model(checkpoint=None, run=None):
+    """The Keras model saved at checkpoint (a .keras file) or as run/best.keras."""
+    if (checkpoint is None) == (run is None):
+        raise ValueError("give exactly one of checkpoint (a .keras file) and run (a run folder)")
+    path = checkpoint if checkpoint is not None else os.path.join(run, "best.keras")
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path}: no such Keras model file")
+    return keras.saving.load_model(path, compile=False)
+
+
+def _check_inputs(inputs):
+    """inputs with shapes, batch sizes, finiteness and ranges checked (else InvalidArgumentError
+    naming the input)."""
+    checked = {name: tf.ensure_shape(inputs[name], spec.shape, name=name)
+               for name, spec in serve.INPUT_SPECS.items()}
+    batch = tf.shape(checked["image"])[0]
+    checks = []
+    for name, value in checked.items():
+        checks.append(tf.debugging.assert_equal(
+            tf.shape(value)[0], batch, message=f"{name}: batch size differs from image's"))
+        if value.dtype.is_floating:
+            checks.append(tf.debugging.assert_all_finite(
+                value, message=f"{name}: expected finite values"))
+    image_shape = tf.shape(checked["image"])
+    checks.append(tf.debugging.assert_positive(
+        image_shape[1] * image_shape[2], message="image: expected a crop of at least 1 x 1 px"))
+    count = checked["num_points"]
+    checks.append(tf.debugging.assert_non_negative(
+        count, message="num_points: expected 0 <= num_points"))
+    checks.append(tf.debugging.assert_less_equal(
+        count, tf.shape(checked["points_vehicle"])[1],
+        message="num_points: expected num_points <= N, the rows of points_vehicle [B, N, 3]"))
+    crop_box = checked["crop_box"]
+    image_size_px = tf.cast(tf.stack([checked["width"], checked["height"]], -1), tf.float32)
+    checks.append(tf.debugging.assert_less(
+        crop_box[:, :2], crop_box[:, 2:],
+        message="crop_box: expected x_min < x_max and y_min < y_max"))
+    checks.append(tf.debugging.assert_positive(
+        tf.minimum(crop_box[:, 2:], image_size_px) - tf.maximum(crop_box[:, :2], 0.0),
+        message="crop_box: expected a box that overlaps the image [0, width] x [0, height]"))
+    with tf.control_dependencies(checks):
+        return {name: tf.identity(value) for name, value in checked.items()}
+
+
+def select_points(points_vehicle, num_points, max_points):
+    """Deterministic trim or pad of points [B, N, 3] with counts [B] to max_points rows.
+
+    A row with count <= max_points keeps its points in order, zero-padded; a row with more
+    keeps max_points of them evenly spread over its valid rows (row floor(i * count / max_points)
+    for i = 0..max_points-1). Returns (points [B, max_points, 3], mask float32 [B, max_points]).
+    """
+    count = tf.cast(num_points, tf.int64)[:, None]
+    slots = tf.range(max_points, dtype=tf.int64)[None, :]
+    rows = tf.where(count > max_points, slots * count // max_points, slots)
+    mask = tf.cast(slots < tf.minimum(count, max_points), tf.float32)
+    padded = tf.pad(points_vehicle, [[0, 0], [0, max_points], [0, 0]])
+    return tf.gather(padded, rows, batch_dims=1) * mask[..., None], mask
+
+
+def recentre(inputs):
+    """Poses and times (float64) re-centred as hum3dil_tf.data.schema does, cast to float32:
+    the frame's vehicle at the global origin, times relative to pose_timestamp."""
+    origin = inputs["frame_pose"][:, :3, 3]
+    shift = tf.pad(origin[:, :, None], [[0, 0], [0, 1], [3, 0]])  # [B, 4, 4], last column
+    out = {"frame_pose": inputs["frame_pose"] - shift, "pose": inputs["pose"] - shift,
+           "shutter": inputs["shutter"]}
+    for name in TIME_KEYS:
+        out[name] = inputs[name] - inputs["pose_timestamp"]
+    return {name: tf.cast(value, tf.float32) for name, value in out.items()}
+
+
+def preprocess(inputs, config):
+    """Serving inputs (hum3dil_tf.serve.INPUT_SPECS) -> the model's input dict (CONTRACTS.md)."""
+    inputs = _check_inputs(inputs)
+    image = tf.image.convert_image_dtype(inputs["image"], tf.float32)
+    points_vehicle, points_mask = select_points(
+        inputs["points_vehicle"], inputs["num_points"], config.max_points)
+    points_box = geometry.vehicle_to_box(points_vehicle, inputs["box_3d"]) * points_mask[..., None]
+    return {
+        "image": tf.image.resize(image, [config.crop_height_px, config.crop_width_px]),
+        "crop_box": inputs["crop_box"],
+        "points_box": points_box,
+        "points_mask": points_mask,
+        "box_3d": inputs["box_3d"],
+        "intrinsic": inputs["intrinsic"],
+        "extrinsic": inputs["extrinsic"],
+        "width": tf.cast(inputs["width"], tf.float32),
+        "height": tf.cast(inputs["height"], tf.float32),
+        "rolling_shutter_direction": inputs["rolling_shutter_direction"],
+        "velocity": inputs["velocity"],
+        **recentre(inputs),
+    }
+
+
+def serving_outputs(model, inputs):
+    """The `serving_default` function: hum3dil_tf.serve.INPUT_SPECS inputs ->
+    {keypoints_3d [B, 14, 3] (vehicle frame, m), keypoints_2d [B, 14, 2] (full-image px)}."""
+    outputs = model(preprocess(inputs, model.config), training=False)
+    return {name: outputs[name] for name in serve.OUTPUT_NAMES}
+
+
+def next_version(model_dir):
+    """1 + the largest numeric version folder in model_dir (1 when there is none)."""
+    if not os.path.isdir(model_dir):
+        return 1
+    versions = [int(entry) for entry in os.listdir(model_dir)
+                if re.fullmatch(r"\d+", entry) and os.path.isdir(os.path.join(model_dir, entry))]
+    return max(versions, default=0) + 1
+
+
+def _move_into_place(temporary, target, force):
+    """Renames temporary to target; an existing target is replaced only when force."""
+    if os.path.exists(target):
+        if not force:
+            raise FileExistsError(f"{target}: exists; pass force (--force) to overwrite it")
+        parent = os.path.dirname(target)
+        old = tempfile.mkdtemp(prefix=".old-", dir=parent)
+        os.rename(target, os.path.join(old, "version"))
+        os.rename(temporary, target)
+        shutil.rmtree(old)
+    else:
+        os.rename(temporary, target)
+
+
+def save_serving_model(model, model_dir, version=None, force=False):
+    """Writes the SavedModel of model as model_dir/<version>/ (next free version by default),
+    atomically. Returns its path."""
+    version = next_version(model_dir) if version is None else version
+    if version < 1:
+        raise ValueError(f"version: expected an integer >= 1, got {version}")
+    target = os.path.join(model_dir, str(version))
+    if os.path.exists(target) and not force:
+        raise FileExistsError(f"{target}: exists; pass force (--force) to overwrite it")
+    os.makedirs(model_dir, exist_ok=True)
+    temporary = tempfile.mkdtemp(prefix=f".tmp-{version}-", dir=model_dir)
+    try:
+        archive = keras.export.ExportArchive()
+        archive.track(model)
+        archive.add_endpoint(serve.SIGNATURE_NAME, functools.partial(serving_outputs, model),
+                             input_signature=[serve.INPUT_SPECS])
+        archive.write_out(temporary, verbose=False)
+        _move_into_place(temporary, target, force)
+    finally:
+        shutil.rmtree(temporary, ignore_errors=True)
+    return target
+
+
+def save_onnx(saved_model_dir, onnx_path, opset=ONNX_OPSET):
+    """Converts the SavedModel's serving function with tf2onnx into onnx_path, atomically."""
+    loaded = tf.saved_model.load(saved_model_dir)
+    temporary = f"{onnx_path}.tmp"
+    try:
+        tf2onnx.convert.from_function(getattr(loaded, serve.SIGNATURE_NAME), input_signature=[serve.INPUT_SPECS],
+                                      opset=opset, output_path=temporary)
+        os.replace(temporary, onnx_path)
+    finally:
+        if os.path.exists(temporary):
+            os.remove(temporary)
+    return onnx_path
+
+
+def onnx_max_abs_diff(saved_model_dir, onnx_path, batches):
+    """Largest |ONNX Runtime - TensorFlow| over the outputs of the batches (input dicts)."""
+    signature = tf.saved_model.load(saved_model_dir).signatures[serve.SIGNATURE_NAME]
+    session = onnxruntime.InferenceSession(onnx_path, providers=["CPUExecutionProvider"])
+    output_names = [output.name for output in session.get_outputs()]
+    largest = 0.0
+    for batch in batches:
+        expected = signature(**{name: tf.constant(value) for name, value in batch.items()})
+        actual = dict(zip(output_names, session.run(output_names, batch)))
+        for name in serve.OUTPUT_NAMES:
+            largest = max(largest, float(np.max(np.abs(actual[name] - expected[name].numpy()))))
+    return largest

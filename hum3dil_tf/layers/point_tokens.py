@@ -1,0 +1,69 @@
+"""The token of each LiDAR point: [K, F_i, P~_i] (camera, pixel-aligned features, position)."""
+
+import keras
+import tensorflow as tf
+
+from hum3dil_tf.layers.random_fourier_features import RandomFourierFeatures
+
+# Focal lengths are divided by this (px) so that the camera values are of order 1.
+FOCAL_SCALE_PX = 1000.0
+
+
+@keras.saving.register_keras_serializable(package="hum3dil")
+class PointTokens(keras.layers.Layer):
+    """Concatenates, per point, the camera parameters, its pixel features and its encoding.
+
+    K (9 values, the same for every token of an example) = [f_u / 1000, f_v / 1000,
+    c_u / width, c_v / height, k1, k2, p1, p2, k3]. The point's position is encoded by Random
+    Fourier Features (use_rff) or is the raw box-frame xyz. Padding tokens are zeros.
+
+    Call: `layer(intrinsic, image_size_px, pixel_features, points_box, mask)` with intrinsic
+    [B, 9], image_size_px [B, 2] (full image width, height), pixel_features [B, N, D_f],
+    points_box [B, N, 3] (m) and mask [B, N] -> tokens [B, N, 9 + D_f + D_p] (D_p =
+    fourier_dim with use_rff, else 3).
+
+    Args:
+        fourier_dim, fourier_sigma, seed: the RandomFourierFeatures (used with use_rff).
+        use_rff: encode positions with Random Fourier Features rather than raw xyz.
+    """
+
+    def __init__(self, fourier_dim=64, fourier_sigma=10.0, use_rff=True, seed=0, **kwargs):
+        super().__init__(**kwargs)
+        self.fourier_dim = fourier_dim
+        self.fourier_sigma = fourier_sigma
+        self.use_rff = use_rff
+        self.seed = seed
+
+    def build(self, intrinsic_shape, image_size_px_shape, pixel_features_shape,
+              points_box_shape):
+        if intrinsic_shape[-1] != 9:
+            raise ValueError(f"intrinsic: expected shape [B, 9], got {intrinsic_shape}")
+        if self.use_rff:
+            self.fourier = RandomFourierFeatures(
+                self.fourier_dim, self.fourier_sigma, self.seed, name="fourier")
+            self.fourier.build(points_box_shape)
+
+    @staticmethod
+    def camera_values(intrinsic, image_size_px):
+        """[B, 9] normalised intrinsics (see the class docstring)."""
+        focal = intrinsic[:, 0:2] / FOCAL_SCALE_PX
+        centre = intrinsic[:, 2:4] / image_size_px
+        return tf.concat([focal, centre, intrinsic[:, 4:]], axis=-1)
+
+    def call(self, intrinsic, image_size_px, pixel_features, points_box, mask):
+        position = self.fourier(points_box) if self.use_rff else points_box
+        camera = self.camera_values(intrinsic, image_size_px)
+        camera = tf.broadcast_to(camera[:, None, :], [*tf.unstack(tf.shape(points_box)[:2]), 9])
+        tokens = tf.concat([camera, pixel_features, position], axis=-1)
+        return tokens * tf.cast(mask, tokens.dtype)[..., None]
+
+    def compute_output_shape(self, intrinsic_shape, image_size_px_shape, pixel_features_shape,
+                             points_box_shape):
+        position_dim = self.fourier_dim if self.use_rff else 3
+        return (*points_box_shape[:-1], 9 + pixel_features_shape[-1] + position_dim)
+
+    def get_config(self):
+        config = super().get_config()
+        config.update(fourier_dim=self.fourier_dim, fourier_sigma=self.fourier_sigma,
+                      use_rff=self.use_rff, seed=self.seed)
+        return config

@@ -1,0 +1,230 @@
+"""The HUM3DIL network (paper §2.2) as a keras.Model with its training and evaluation steps.
+
+Inputs and outputs are the dicts of docs/CONTRACTS.md. Data flow: points (box frame) ->
+vehicle frame -> camera projection -> crop pixels; depth image D; U-Net on [RGB; D] -> F;
+F sampled at each point; point tokens [K, F_i, P~_i]; backbone -> one feature per joint;
+linear head -> joints in the box frame -> vehicle frame -> projected into the image.
+"""
+
+import dataclasses
+
+import keras
+import numpy as np
+import tensorflow as tf
+
+from hum3dil_tf import losses
+from hum3dil_tf.camera import CALIBRATION_KEYS, IMAGE_METADATA_KEYS
+from hum3dil_tf.config import ModelConfig
+from hum3dil_tf.geometry import box_to_vehicle
+from hum3dil_tf.layers import (CameraProjection, DepthMap, JointHead, PixelSampling, PointNet2Encoder,
+                               PointNetEncoder, PointTokens, TransformerEncoder, UNet)
+
+INPUT_KEYS = ("image", "crop_box", "points_box", "points_mask", "box_3d",
+              *CALIBRATION_KEYS, *IMAGE_METADATA_KEYS)
+CM_PER_M = 100.0
+
+
+def make_backbone(config):
+    """The backbone layer named by config.backbone: tokens, points, mask -> joint features."""
+    if config.backbone == "transformer":
+        return TransformerEncoder(
+            config.embed_dim, config.num_joints, config.num_layers, config.num_heads,
+            config.mlp_dim, config.dropout, name="backbone")
+    if config.backbone == "pointnet":
+        return PointNetEncoder(config.embed_dim, config.num_joints, name="backbone")
+    return PointNet2Encoder(config.embed_dim, config.num_joints, name="backbone")
+
+
+@keras.saving.register_keras_serializable(package="hum3dil")
+class HUM3DIL(keras.Model):
+    """3D keypoints of one pedestrian from a camera crop and the LiDAR points in its box.
+
+    Ablations (config.use_rgb / use_depth): the missing channels are dropped from the U-Net's
+    input (3 RGB + 1 depth channels in the full model), so the first convolution shrinks;
+    at least one of the two is needed. With use_rff=False the raw box-frame xyz replaces the
+    Random Fourier Features in each token.
+
+    Call: the input dict of docs/CONTRACTS.md -> {"keypoints_3d_box" [B, 14, 3] (m),
+    "keypoints_3d" [B, 14, 3] (vehicle frame, m), "keypoints_2d" [B, 14, 2] (full-image px),
+    "keypoints_2d_valid" [B, 14] bool (the projection of the joint is valid)}.
+    The number of points N may differ from config.max_points: padding does not change the
+    output. Training: loss = L3D + lambda_2d * L2D (hum3dil_tf.losses).
+
+    Args:
+        config: the ModelConfig.
+        lambda_2d: weight of L2D (px) against L3D (m).
+    """
+
+    def __init__(self, config=ModelConfig(), lambda_2d=0.01, **kwargs):
+        super().__init__(**kwargs)
+        if not (config.use_rgb or config.use_depth):
+            raise ValueError("config: use_rgb and use_depth cannot both be False "
+                             "(the U-Net would have no input)")
+        self.config = config
+        self.lambda_2d = lambda_2d
+        self.unet = UNet(config.unet_filters, config.feature_dim, name="unet")
+        for name in ("crop_height_px", "crop_width_px"):
+            if getattr(config, name) % self.unet.size_multiple_px:
+                raise ValueError(f"config.{name}: {getattr(config, name)} is not divisible by "
+                                 f"{self.unet.size_multiple_px} (2^(len(unet_filters) - 1))")
+        self.camera_projection = CameraProjection(name="camera_projection")
+        self.depth_map = DepthMap(config.crop_height_px, config.crop_width_px, name="depth_map")
+        self.pixel_sampling = PixelSampling(name="pixel_sampling")
+        self.point_tokens = PointTokens(config.fourier_dim, config.fourier_sigma, config.use_rff,
+                                        config.seed, name="point_tokens")
+        self.backbone = make_backbone(config)
+        self.joint_head = JointHead(name="joint_head")
+        self.loss_tracker = keras.metrics.Mean(name="loss")
+        self.loss_3d_tracker = keras.metrics.Mean(name="loss_3d")
+        self.loss_2d_tracker = keras.metrics.Mean(name="loss_2d")
+        self.mpjpe_3d_tracker = keras.metrics.Mean(name="mpjpe_3d_cm")
+
+    @property
+    def image_channels(self):
+        return 3 * self.config.use_rgb + self.config.use_depth
+
+    def build(self, inputs_shape):
+        batch, num_points = inputs_shape["points_box"][:2]
+        c = self.config
+        self.unet.build((batch, c.crop_height_px, c.crop_width_px, self.image_channels))
+        points_shape = (batch, num_points, 3)
+        token_input_shapes = ((batch, 9), (batch, 2), (batch, num_points, c.feature_dim),
+                              points_shape)
+        self.point_tokens.build(*token_input_shapes)
+        self.backbone.build(self.point_tokens.compute_output_shape(*token_input_shapes),
+                            points_shape)
+        self.joint_head.build((batch, c.num_joints, c.embed_dim))
+
+    def _check_inputs(self, inputs):
+        missing = [key for key in INPUT_KEYS if key not in inputs]
+        if missing:
+            raise ValueError(f"inputs: missing keys {missing}; expected {list(INPUT_KEYS)}")
+        c = self.config
+        num_points = inputs["points_box"].shape[1]
+        for key, expected in (("image", (c.crop_height_px, c.crop_width_px, 3)),
+                              ("crop_box", (4,)), ("box_3d", (7,)),
+                              ("points_box", (num_points, 3)), ("points_mask", (num_points,))):
+            shape = tuple(inputs[key].shape)
+            if shape[1:] != expected:
+                raise ValueError(f"{key}: expected shape [B, {', '.join(map(str, expected))}], "
+                                 f"got {list(shape)}")
+
+    def call(self, inputs, training=None):
+        self._check_inputs(inputs)
+        c = self.config
+        calibration = {key: inputs[key] for key in CALIBRATION_KEYS}
+        image_metadata = {key: inputs[key] for key in IMAGE_METADATA_KEYS}
+        points_box, mask, box_3d = inputs["points_box"], inputs["points_mask"], inputs["box_3d"]
+        uv_px, depth_m, valid = self.camera_projection(
+            box_to_vehicle(points_box, box_3d), calibration, image_metadata)
+        crop_uv_px = self._crop_pixels(uv_px, inputs["crop_box"])
+        seen = mask * tf.cast(valid, mask.dtype)
+        channels = [inputs["image"]] if c.use_rgb else []
+        if c.use_depth:
+            channels.append(self.depth_map(crop_uv_px, depth_m, seen))
+        features = self.unet(tf.concat(channels, axis=-1), training=training)
+        pixel_features = self.pixel_sampling(features, crop_uv_px, seen)
+        image_size_px = tf.stack([inputs["width"], inputs["height"]], axis=-1)
+        tokens = self.point_tokens(inputs["intrinsic"], image_size_px, pixel_features,
+                                   points_box, mask)
+        joint_features = self.backbone(tokens, points_box, mask, training=training)
+        keypoints_3d_box = self.joint_head(joint_features)
+        keypoints_3d = box_to_vehicle(keypoints_3d_box, box_3d)
+        keypoints_2d, _, keypoints_2d_valid = self.camera_projection(
+            keypoints_3d, calibration, image_metadata)
+        return {"keypoints_3d_box": keypoints_3d_box, "keypoints_3d": keypoints_3d,
+                "keypoints_2d": keypoints_2d, "keypoints_2d_valid": keypoints_2d_valid}
+
+    def _crop_pixels(self, uv_px, crop_box):
+        """Full-image px [B, N, 2] -> px of the crop resized to crop_width_px x crop_height_px."""
+        origin, size = crop_box[:, None, :2], crop_box[:, None, 2:] - crop_box[:, None, :2]
+        check = tf.debugging.assert_positive(
+            size, message="crop_box: expected x_max > x_min and y_max > y_min")
+        with tf.control_dependencies([check]):
+            scale = tf.constant([self.config.crop_width_px, self.config.crop_height_px],
+                                uv_px.dtype) / size
+        return (uv_px - origin) * scale
+
+    def _loss_terms(self, outputs, labels):
+        """{"loss", "loss_3d" (m), "loss_2d" (px)} and the 3D joint errors (cm, labelled)."""
+        labelled_3d = labels["keypoints_3d_visibility"] > 0
+        loss_3d = losses.loss_3d(outputs["keypoints_3d_box"], labels["keypoints_3d_box"],
+                                 labels["keypoints_3d_visibility"])
+        loss_2d = losses.loss_2d(outputs["keypoints_2d"], outputs["keypoints_2d_valid"],
+                                 labels["keypoints_2d"], labels["keypoints_2d_visibility"])
+        errors_cm = CM_PER_M * losses.joint_distances(
+            outputs["keypoints_3d_box"], labels["keypoints_3d_box"], labelled_3d, epsilon=0.0)
+        terms = {"loss": loss_3d + self.lambda_2d * loss_2d, "loss_3d": loss_3d,
+                 "loss_2d": loss_2d}
+        return terms, errors_cm, labelled_3d
+
+    def _update_metrics(self, terms, errors_cm, labelled_3d):
+        self.loss_tracker.update_state(terms["loss"])
+        self.loss_3d_tracker.update_state(terms["loss_3d"])
+        self.loss_2d_tracker.update_state(terms["loss_2d"])
+        # Weighted by joint: over an epoch this is MPJPE over all labelled 3D joints.
+        self.mpjpe_3d_tracker.update_state(errors_cm, sample_weight=labelled_3d)
+        return {metric.name: metric.result() for metric in self.metrics}
+
+    @property
+    def metrics(self):
+        return [self.loss_tracker, self.loss_3d_tracker, self.loss_2d_tracker,
+                self.mpjpe_3d_tracker]
+
+    def train_step(self, data):
+        inputs, labels, _ = keras.utils.unpack_x_y_sample_weight(data)
+        with tf.GradientTape() as tape:
+            outputs = self(inputs, training=True)
+            terms, errors_cm, labelled_3d = self._loss_terms(outputs, labels)
+        gradients = tape.gradient(terms["loss"], self.trainable_variables)
+        self.optimizer.apply(gradients, self.trainable_variables)
+        return self._update_metrics(terms, errors_cm, labelled_3d)
+
+    def test_step(self, data):
+        inputs, labels, _ = keras.utils.unpack_x_y_sample_weight(data)
+        outputs = self(inputs, training=False)
+        return self._update_metrics(*self._loss_terms(outputs, labels))
+
+    def get_config(self):
+        config = super().get_config()
+        config.update(config=dataclasses.asdict(self.config), lambda_2d=self.lambda_2d)
+        return config
+
+    @classmethod
+    def from_config(cls, config):
+        config = dict(config)
+        model_config = dict(config.pop("config"))
+        model_config["unet_filters"] = tuple(model_config["unet_filters"])
+        return cls(config=ModelConfig(**model_config), **config)
+
+
+def dummy_inputs(config, batch_size=1):
+    """A valid input dict for `config`: black image, no points, a box 10 m ahead of a global-
+    shutter camera at the vehicle origin looking forward (f = 1000 px, 1920 x 1280 image), the
+    crop centred on the image. Float32/int32 tensors as docs/CONTRACTS.md."""
+    width_px, height_px = 1920.0, 1280.0
+    crop_w, crop_h = config.crop_width_px * 4.0, config.crop_height_px * 4.0
+    x_min, y_min = (width_px - crop_w) / 2, (height_px - crop_h) / 2
+    values = {
+        "image": np.zeros((config.crop_height_px, config.crop_width_px, 3)),
+        "crop_box": np.array([x_min, y_min, x_min + crop_w, y_min + crop_h]),
+        "points_box": np.zeros((config.max_points, 3)),
+        "points_mask": np.zeros(config.max_points),
+        "box_3d": np.array([10.0, 0.0, 0.0, 0.8, 0.8, 1.8, 0.0]),
+        "intrinsic": np.array([1000.0, 1000.0, width_px / 2, height_px / 2, 0, 0, 0, 0, 0]),
+        "extrinsic": np.eye(4), "width": np.array(width_px), "height": np.array(height_px),
+        "rolling_shutter_direction": np.array(5),
+        "pose": np.eye(4), "velocity": np.zeros(6), "pose_timestamp": np.array(0.0),
+        "shutter": np.array(0.0), "camera_trigger_time": np.array(0.0),
+        "camera_readout_done_time": np.array(0.0), "frame_pose": np.eye(4),
+    }
+    return {key: tf.constant(np.broadcast_to(value, (batch_size, *np.shape(value))),
+                             tf.int32 if key == "rolling_shutter_direction" else tf.float32)
+            for key, value in values.items()}
+
+
+def build_model(config, lambda_2d=0.01):
+    """A HUM3DIL model with its weights created (called once on dummy_inputs)."""
+    model = HUM3DIL(config=config, lambda_2d=lambda_2d)
+    model(dummy_inputs(config, batch_size=1))
+    return model

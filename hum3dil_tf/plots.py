@@ -1,0 +1,264 @@
+"""The paper's analysis figures as PNG files, drawn from plain NumPy arrays.
+
+Each function draws one matplotlib `Figure` (rendered by Agg, no pyplot, no window), writes it
+to `path` and returns the path. Errors are per-example MPJPE in cm (e.g. 100 *
+metrics.per_example_mpjpe(...)); masked or non-finite errors are left out. Keypoints are in
+laser order (hum3dil_tf.keypoints), in metres.
+"""
+
+import pathlib
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from hum3dil_tf import keypoints
+
+DPI = 100
+PLOT_SIZE_IN = (7.0, 4.5)
+GALLERY_WIDTH_IN = 9.0
+GALLERY_ROW_HEIGHT_IN = 3.2
+CURVE_PANEL_HEIGHT_IN = 2.5
+FAILURE_THRESHOLD_CM = 15.0
+TRUE_COLOR, PRED_COLOR = "tab:green", "tab:red"
+
+
+def _save(figure, path):
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=DPI)
+    return path
+
+
+def _message(axes, text):
+    axes.text(0.5, 0.5, text, ha="center", va="center", fontsize=13, transform=axes.transAxes)
+    axes.set_axis_off()
+
+
+def _per_example(error_cm, other, other_name):
+    """(error_cm [M], other [M]) for the examples with a finite, unmasked error."""
+    error_cm = np.ma.asarray(error_cm, np.float64)
+    other = np.asarray(other, np.float64)
+    if error_cm.ndim != 1 or other.shape != error_cm.shape:
+        raise ValueError(f"error_cm and {other_name}: expected two arrays of shape [N], "
+                         f"got {list(error_cm.shape)} and {list(other.shape)}")
+    keep = ~np.ma.getmaskarray(error_cm) & np.isfinite(error_cm.filled(np.nan)) & np.isfinite(other)
+    return error_cm.filled(np.nan)[keep], other[keep]
+
+
+def error_vs_distance(path, error_cm, distance_m, num_bins=20):
+    """Mean error (± std) in `num_bins` equal-count bins of distance to the LiDAR.
+
+    error_cm [N]; distance_m [N], e.g. np.linalg.norm(box_3d[:, :3], axis=-1): the box
+    centre's distance from the vehicle frame's origin (WOD's TOP LiDAR sits 1.4 m ahead of it
+    and 2.2 m above).
+    """
+    error_cm, distance_m = _per_example(error_cm, distance_m, "distance_m")
+    figure = Figure(figsize=PLOT_SIZE_IN)
+    axes = figure.add_subplot()
+    if error_cm.size == 0:
+        _message(axes, "No example with a labelled joint")
+        return _save(figure, path)
+    order = np.argsort(distance_m)
+    bins = np.array_split(order, min(num_bins, order.size))
+    centres = [distance_m[b].mean() for b in bins]
+    means = [error_cm[b].mean() for b in bins]
+    spreads = [error_cm[b].std() for b in bins]
+    axes.errorbar(centres, means, yerr=spreads, marker="o", capsize=3)
+    axes.set_xlabel("distance to the LiDAR (m), mean of each bin")
+    axes.set_ylabel("MPJPE (cm), mean ± std")
+    axes.set_title(f"Error vs distance: {len(bins)} bins of {order.size // len(bins)}+ examples")
+    axes.set_ylim(bottom=0)
+    axes.grid(alpha=0.3)
+    return _save(figure, path)
+
+
+def error_vs_visible_joints(path, error_cm, num_visible):
+    """Mean error (line) and number of examples (bars) by number of visible joints.
+
+    error_cm [N]; num_visible [N] integers, e.g. (keypoints_2d_visibility == 2).sum(-1).
+    """
+    error_cm, num_visible = _per_example(error_cm, num_visible, "num_visible")
+    figure = Figure(figsize=PLOT_SIZE_IN)
+    axes = figure.add_subplot()
+    if error_cm.size == 0:
+        _message(axes, "No example with a labelled joint")
+        return _save(figure, path)
+    counts_axes = axes.twinx()
+    groups = np.unique(num_visible)
+    counts = [np.sum(num_visible == g) for g in groups]
+    means = [error_cm[num_visible == g].mean() for g in groups]
+    counts_axes.bar(groups, counts, color="0.85", label="examples")
+    counts_axes.set_ylabel("examples")
+    axes.set_zorder(counts_axes.get_zorder() + 1)
+    axes.patch.set_visible(False)
+    axes.plot(groups, means, marker="o", color="tab:blue")
+    axes.set_xlabel("visible joints")
+    axes.set_ylabel("MPJPE (cm), mean", color="tab:blue")
+    axes.set_xticks(range(keypoints.NUM_JOINTS + 1))
+    axes.set_xlim(-0.5, keypoints.NUM_JOINTS + 0.5)
+    axes.set_ylim(bottom=0)
+    axes.set_title("Error vs number of visible joints")
+    axes.grid(alpha=0.3)
+    return _save(figure, path)
+
+
+def _check_gallery(crops, points_uv_px, points_depth_m, pred_3d, true_3d, true_visibility):
+    pred_3d, true_3d = np.asarray(pred_3d, np.float64), np.asarray(true_3d, np.float64)
+    n = len(crops)
+    shape = (n, keypoints.NUM_JOINTS, 3)
+    for name, value in (("pred_3d", pred_3d), ("true_3d", true_3d)):
+        if value.shape != shape:
+            raise ValueError(f"{name}: expected shape {list(shape)}, got {list(value.shape)}")
+    true_visibility = np.asarray(true_visibility)
+    if true_visibility.shape != shape[:2]:
+        raise ValueError(f"true_visibility: expected shape {list(shape[:2])}, "
+                         f"got {list(true_visibility.shape)}")
+    if len(points_uv_px) != n or (points_depth_m is not None and len(points_depth_m) != n):
+        raise ValueError(f"points_uv_px, points_depth_m: expected one array per crop ({n})")
+    for i in range(n):
+        if np.ndim(crops[i]) != 3 or np.shape(crops[i])[-1] != 3:
+            raise ValueError(
+                f"crops[{i}]: expected shape [H, W, 3], got {list(np.shape(crops[i]))}")
+        uv_shape = np.shape(points_uv_px[i])
+        if len(uv_shape) != 2 or uv_shape[-1] != 2:
+            raise ValueError(f"points_uv_px[{i}]: expected shape [P, 2], got {list(uv_shape)}")
+        if points_depth_m is not None and np.shape(points_depth_m[i]) != uv_shape[:1]:
+            raise ValueError(f"points_depth_m[{i}]: expected shape [{uv_shape[0]}], "
+                             f"got {list(np.shape(points_depth_m[i]))}")
+    return pred_3d, true_3d, true_visibility
+
+
+def _draw_skeleton(axes, joints, present, color, linestyle, label):
+    for a, b in keypoints.SKELETON_EDGES:
+        if present[a] and present[b]:
+            axes.plot(*joints[[a, b]].T, color=color, linestyle=linestyle, linewidth=2)
+    axes.scatter(*joints[present].T, color=color, s=12, depthshade=False, label=label)
+
+
+def _draw_skeletons(axes, pred, true, visibility):
+    """Predicted and labelled skeletons [14, 3] in 3D, seen from the sensor turned by 30°."""
+    labelled = visibility > keypoints.NOT_LABELLED
+    _draw_skeleton(axes, true, labelled, TRUE_COLOR, "-", "label")
+    _draw_skeleton(axes, pred, np.ones_like(labelled), PRED_COLOR, "--", "prediction")
+    shown = np.concatenate([true[labelled], pred])
+    centre = (shown.max(axis=0) + shown.min(axis=0)) / 2
+    half = max((shown.max(axis=0) - shown.min(axis=0)).max() / 2, 0.1) * 1.1
+    axes.set(xlim=(centre[0] - half, centre[0] + half), ylim=(centre[1] - half, centre[1] + half),
+             zlim=(centre[2] - half, centre[2] + half))
+    axes.set_box_aspect((1, 1, 1))
+    axes.view_init(elev=15, azim=np.degrees(np.arctan2(-centre[1], -centre[0])) + 30)
+    axes.locator_params(nbins=4)
+    axes.tick_params(labelsize=6, pad=0)
+    for name in "xyz":
+        getattr(axes, f"set_{name}label")(f"{name} (m)", fontsize=8, labelpad=-4)
+
+
+def _draw_gallery(figure, rows, crops, points_uv_px, points_depth_m, pred_3d, true_3d,
+                  true_visibility, titles):
+    grid = figure.add_gridspec(len(rows), 3, width_ratios=(1, 1, 1.6))
+    for row, i in enumerate(rows):
+        crop = np.asarray(crops[i])
+        image_axes = figure.add_subplot(grid[row, 0])
+        image_axes.imshow(crop)
+        image_axes.set_title(titles[row], fontsize=9, loc="left")
+        overlay_axes = figure.add_subplot(grid[row, 1])
+        overlay_axes.imshow(crop)
+        uv = np.asarray(points_uv_px[i], np.float64).reshape(-1, 2)
+        depth = None if points_depth_m is None else np.asarray(points_depth_m[i])
+        colors = {"color": "cyan"} if depth is None else {"c": depth, "cmap": "spring_r"}
+        overlay_axes.scatter(uv[:, 0], uv[:, 1], s=4, **colors)
+        overlay_axes.set_xlim(-0.5, crop.shape[1] - 0.5)
+        overlay_axes.set_ylim(crop.shape[0] - 0.5, -0.5)
+        overlay_axes.set_title(f"LiDAR ({len(uv)} points)", fontsize=9)
+        for axes in (image_axes, overlay_axes):
+            axes.set_xticks([])
+            axes.set_yticks([])
+        skeleton_axes = figure.add_subplot(grid[row, 2], projection="3d")
+        _draw_skeletons(skeleton_axes, pred_3d[i], true_3d[i], true_visibility[i])
+        if row == 0:
+            skeleton_axes.legend(loc="upper left", fontsize=7)
+
+
+def gallery(path, crops, points_uv_px, pred_3d, true_3d, true_visibility, points_depth_m=None,
+            titles=None):
+    """Qualitative predictions, one example a row: crop, crop with LiDAR, 3D skeletons.
+
+    crops: N images [H, W, 3] (uint8, or float in [0, 1]); points_uv_px: N arrays [P, 2] of the
+    LiDAR points' pixels in the crop (u right, v down); points_depth_m: optional N arrays [P]
+    colouring the points (yellow near, magenta far); pred_3d, true_3d [N, 14, 3] (m, vehicle
+    frame: the 3D view then faces the sensor); true_visibility [N, 14]: only labelled joints of
+    the label are drawn. titles: N strings (default "example i").
+    """
+    pred_3d, true_3d, true_visibility = _check_gallery(
+        crops, points_uv_px, points_depth_m, pred_3d, true_3d, true_visibility)
+    rows = list(range(len(crops)))
+    titles = [f"example {i}" for i in rows] if titles is None else list(titles)
+    if len(titles) != len(rows):
+        raise ValueError(f"titles: expected {len(rows)} strings, got {len(titles)}")
+    figure = Figure(figsize=(GALLERY_WIDTH_IN, GALLERY_ROW_HEIGHT_IN * max(len(rows), 1)),
+                    layout="constrained")
+    if not rows:
+        _message(figure.add_subplot(), "No example to show")
+        return _save(figure, path)
+    _draw_gallery(figure, rows, crops, points_uv_px, points_depth_m, pred_3d, true_3d,
+                  true_visibility, titles)
+    return _save(figure, path)
+
+
+def failure_gallery(path, error_cm, crops, points_uv_px, pred_3d, true_3d, true_visibility,
+                    points_depth_m=None, titles=None, threshold_cm=FAILURE_THRESHOLD_CM,
+                    max_rows=8):
+    """The worst examples with MPJPE above threshold_cm, worst first, at most max_rows rows.
+
+    error_cm [N]; the other arguments as `gallery` (crops and points may be any sequences
+    indexable by example, so they can load lazily). When no example is above the threshold,
+    the figure says so.
+    """
+    error_cm = np.ma.asarray(error_cm, np.float64)
+    if error_cm.shape != (len(crops),):
+        raise ValueError(f"error_cm: expected shape [{len(crops)}], got {list(error_cm.shape)}")
+    pred_3d, true_3d, true_visibility = _check_gallery(
+        crops, points_uv_px, points_depth_m, pred_3d, true_3d, true_visibility)
+    errors = error_cm.filled(-np.inf)
+    above = np.flatnonzero(errors > threshold_cm)
+    rows = above[np.argsort(-errors[above])][:max_rows]
+    names = [f"example {i}" for i in range(len(crops))] if titles is None else list(titles)
+    row_titles = [f"{names[i]}\nMPJPE {errors[i]:.1f} cm" for i in rows]
+    figure = Figure(figsize=(GALLERY_WIDTH_IN, GALLERY_ROW_HEIGHT_IN * max(len(rows), 1)),
+                    layout="constrained")
+    if not len(rows):
+        _message(figure.add_subplot(),
+                 f"No example with MPJPE above {threshold_cm:g} cm (of {len(crops)})")
+        return _save(figure, path)
+    figure.suptitle(f"{len(above)} of {len(crops)} examples have MPJPE above "
+                    f"{threshold_cm:g} cm; the worst {len(rows)} shown")
+    _draw_gallery(figure, rows, crops, points_uv_px, points_depth_m, pred_3d, true_3d,
+                  true_visibility, row_titles)
+    return _save(figure, path)
+
+
+def learning_curves(path, panels):
+    """Learning curves, one panel per metric.
+
+    panels: {panel title: {series label: [(epoch, value), ...]}}, e.g.
+    {"loss": {"train": [...], "val": [...]}, "val MPJPE 3D (cm)": {"val": [...]}}.
+    """
+    if not panels:
+        raise ValueError("panels: expected at least one {title: {label: [(epoch, value)]}}")
+    figure = Figure(figsize=(PLOT_SIZE_IN[0], CURVE_PANEL_HEIGHT_IN * len(panels)),
+                    layout="constrained")
+    axes_list = figure.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
+    for axes, (title, series) in zip(axes_list, panels.items()):
+        for label, points in series.items():
+            points = np.asarray(points, np.float64)
+            points = points.reshape(0, 2) if points.size == 0 else points
+            if points.ndim != 2 or points.shape[1] != 2:
+                raise ValueError(f"panels[{title!r}][{label!r}]: expected [(epoch, value), ...], "
+                                 f"got shape {list(points.shape)}")
+            axes.plot(points[:, 0], points[:, 1], marker="o", markersize=3, label=label)
+        axes.set_ylabel(title)
+        axes.grid(alpha=0.3)
+        if series:
+            axes.legend(fontsize=8)
+    axes_list[-1].set_xlabel("epoch")
+    return _save(figure, path)

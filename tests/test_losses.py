@@ -1,0 +1,86 @@
+"""Masked L3D / L2D: what counts, what does not, and no NaN anywhere."""
+
+import numpy as np
+import tensorflow as tf
+
+from hum3dil_tf import losses
+
+RNG = np.random.default_rng(0)
+
+
+def _random(shape, scale=1.0):
+    return tf.constant(RNG.normal(scale=scale, size=shape), tf.float32)
+
+
+def test_loss_3d_is_the_mean_distance_over_labelled_joints():
+    pred, true = _random([3, 14, 3]), _random([3, 14, 3])
+    visibility = RNG.integers(0, 3, size=[3, 14])
+    labelled = visibility > 0
+    distances = np.linalg.norm(pred.numpy() - true.numpy(), axis=-1)
+    expected = distances[labelled].mean()
+    got = losses.loss_3d(pred, true, tf.constant(visibility, tf.int32))
+    np.testing.assert_allclose(got.numpy(), expected, rtol=1e-5)
+
+
+def test_unlabelled_joints_do_not_count_even_when_nan():
+    pred, true = _random([2, 14, 3]), _random([2, 14, 3]).numpy()
+    visibility = np.zeros([2, 14], np.int32)
+    visibility[0, :5] = 2
+    reference = losses.loss_3d(pred, tf.constant(true), visibility)
+    true[0, 5:] = np.nan
+    true[1] = 1e6
+    with tf.GradientTape() as tape:
+        tape.watch(pred)
+        loss = losses.loss_3d(pred, tf.constant(true), visibility)
+    gradient = tape.gradient(loss, pred).numpy()
+    np.testing.assert_allclose(loss.numpy(), reference.numpy(), rtol=1e-6)
+    assert np.all(np.isfinite(gradient))
+    assert np.all(gradient[0, 5:] == 0) and np.all(gradient[1] == 0)
+    assert np.any(gradient[0, :5] != 0)
+
+
+def test_no_labels_gives_zero_and_zero_gradient():
+    pred = _random([2, 14, 3])
+    with tf.GradientTape() as tape:
+        tape.watch(pred)
+        loss = losses.loss_3d(pred, tf.zeros([2, 14, 3]), tf.zeros([2, 14], tf.int32))
+    assert loss.numpy() == 0.0
+    np.testing.assert_array_equal(tape.gradient(loss, pred).numpy(), 0.0)
+
+
+def test_gradient_is_finite_at_zero_distance():
+    pred = _random([1, 14, 3])
+    with tf.GradientTape() as tape:
+        tape.watch(pred)
+        loss = losses.loss_3d(pred, pred, tf.fill([1, 14], 2))
+    assert np.all(np.isfinite(tape.gradient(loss, pred).numpy()))
+    assert loss.numpy() < 1e-3
+
+
+def test_loss_2d_excludes_joint_13_and_invalid_projections():
+    pred, true = _random([2, 14, 2], 50.0), _random([2, 14, 2], 50.0)
+    valid = np.ones([2, 14], bool)
+    valid[1, 3] = False
+    visibility = np.full([2, 14], 2, np.int32)
+    counted = valid.copy()
+    counted[:, 13] = False
+    expected = np.linalg.norm(pred.numpy() - true.numpy(), axis=-1)[counted].mean()
+    got = losses.loss_2d(pred, tf.constant(valid), true, visibility)
+    np.testing.assert_allclose(got.numpy(), expected, rtol=1e-5)
+
+
+def test_an_example_with_only_2d_labels_counts_only_in_loss_2d():
+    pred_3d, true_3d = _random([2, 14, 3]), _random([2, 14, 3])
+    pred_2d, true_2d = _random([2, 14, 2], 50.0), _random([2, 14, 2], 50.0)
+    valid = tf.ones([2, 14], tf.bool)
+    # Example 0 has 3D labels only, example 1 2D labels only.
+    visibility_3d = tf.constant([[2] * 14, [0] * 14], tf.int32)
+    visibility_2d = tf.constant([[0] * 14, [1] * 14], tf.int32)
+    l3d = losses.loss_3d(pred_3d, true_3d, visibility_3d)
+    l2d = losses.loss_2d(pred_2d, valid, true_2d, visibility_2d)
+    np.testing.assert_allclose(
+        l3d.numpy(), losses.loss_3d(pred_3d[:1], true_3d[:1], visibility_3d[:1]).numpy(), rtol=1e-6)
+    np.testing.assert_allclose(
+        l2d.numpy(),
+        losses.loss_2d(pred_2d[1:], valid[1:], true_2d[1:], visibility_2d[1:]).numpy(), rtol=1e-6)
+    assert losses.loss_2d(pred_2d[:1], valid[:1], true_2d[:1], visibility_2d[:1]).numpy() == 0
