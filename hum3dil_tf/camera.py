@@ -5,7 +5,8 @@ image u right, v down, full-image pixels from the top-left corner. The lens, the
 and the rolling-shutter solver follow Waymo's `wdl_limited/camera/camera_model.cc`:
 
 * lens: u = -y/x, v = -z/x, r² = u² + v², d = 1 + k1 r² + k2 r⁴ + k3 r⁶,
-  u_px = f_u (u d + 2 p1 u v + p2 (r² + 2u²)) + c_u, v_px = f_v (v d + p1 (r² + 2v²) + 2 p2 u v) + c_v.
+  u_px = f_u (u d + 2 p1 u v + p2 (r² + 2u²)) + c_u,
+  v_px = f_v (v d + p1 (r² + 2v²) + 2 p2 u v) + c_v.
   A point is valid when x > 0 and d is within [0.8, 1.2]. Otherwise uv is still finite and
   Waymo's: (-1, -1) behind the camera; for d out of range, the point's direction pushed out to
   the image diagonal, c + (u, v) / r · hypot(width, height).
@@ -133,8 +134,9 @@ def _skew(vector):
 
 
 def _undistort(u_px, v_px, intrinsic):
-    """Undistorted normalized (u, v) of pixels (u_px, v_px) [...] (Waymo's fixed point)."""
-    f_u, f_v, c_u, c_v, k1, k2, p1, p2, k3 = tf.unstack(intrinsic, axis=-1)
+    """Undistorted normalized (u, v) [..., K] of pixels (u_px, v_px) [..., K] (Waymo's fixed
+    point iteration); intrinsic [..., 9]."""
+    f_u, f_v, c_u, c_v, k1, k2, p1, p2, k3 = tf.unstack(intrinsic[..., None, :], axis=-1)
     u_distorted, v_distorted = (u_px - c_u) / f_u, (v_px - c_v) / f_v
     u, v = u_distorted, v_distorted
     for _ in range(UNDISTORTION_STEPS):
@@ -178,12 +180,16 @@ def _rolling_shutter_motion(calibration, metadata):
     principal_after_trigger_s = 0.5 * metadata["shutter"] + readout_s * principal_line
     pose_offset_s = (metadata["pose_timestamp"] - metadata["camera_trigger_time"]
                      - principal_after_trigger_s)
+    # The readout spans the undistorted coordinates of the first and the last line, taken
+    # across the middle of the image: pixels [..., 2].
     zero = tf.zeros_like(width)
-    u_first, v_first = _undistort(tf.where(horizontal, zero, 0.5 * width),
-                                  tf.where(horizontal, 0.5 * height, zero), intrinsic)
-    u_end, v_end = _undistort(tf.where(horizontal, width, 0.5 * width),
-                              tf.where(horizontal, 0.5 * height, height), intrinsic)
-    span = tf.where(horizontal, u_end - u_first, v_end - v_first)
+    edge_u_px = tf.where(horizontal[..., None], tf.stack([zero, width], -1),
+                         0.5 * tf.stack([width, width], -1))
+    edge_v_px = tf.where(horizontal[..., None], 0.5 * tf.stack([height, height], -1),
+                         tf.stack([zero, height], -1))
+    edge_u, edge_v = _undistort(edge_u_px, edge_v_px, intrinsic)
+    edge = tf.where(horizontal[..., None], edge_u, edge_v)
+    span = edge[..., 1] - edge[..., 0]
     readout_s_per_unit = tf.where(reverse, -readout_s, readout_s) / span
 
     is_global = direction == GLOBAL_SHUTTER
@@ -274,6 +280,9 @@ def _image(point, intrinsic, width, height):
     return uv_px, in_front & in_bounds
 
 
+# No tensor-dependent Python control flow here: AutoGraph need not convert it (saves seconds of
+# tracing in every tf.function that projects).
+@tf.autograph.experimental.do_not_convert
 def project_points(points_vehicle, calibration, image_metadata=None):
     """Projects points into the image with Waymo's camera model (module docstring).
 
@@ -303,7 +312,7 @@ def project_points(points_vehicle, calibration, image_metadata=None):
       tf.errors.InvalidArgumentError: a NaN or infinity, non-positive f_u, f_v, width or
         height, or a rolling_shutter_direction outside 1..5, naming the input.
     """
-    points = tf.convert_to_tensor(points_vehicle, dtype_hint=tf.float32)
+    points = tf.convert_to_tensor(points_vehicle)
     if not points.dtype.is_floating:
         points = tf.cast(points, tf.float32)
     if points.shape.rank is None or points.shape.rank < 2 or points.shape[-1] != 3:
@@ -315,18 +324,19 @@ def project_points(points_vehicle, calibration, image_metadata=None):
     def cast(tensor):
         return tf.cast(tensor, points.dtype) if tensor.dtype.is_floating else tensor
 
+    def transform(rotation, translation):  # [..., 3, 3], [..., 3] -> points [..., N, 3]
+        return (tf.linalg.matmul(points, cast(rotation), transpose_b=True)
+                + cast(translation)[..., None, :])
+
     if image_metadata is None:
-        rotation, translation = _invert(*calibration["extrinsic"])
+        point = transform(*_invert(*calibration["extrinsic"]))
+        solved = True
     else:
         metadata = _parse_metadata(image_metadata, batch_shape)
         motion = {key: cast(value)
                   for key, value in _rolling_shutter_motion(calibration, metadata).items()}
-        rotation, translation = motion["rotation"], motion["translation"]
-    point = (tf.linalg.matmul(points, cast(rotation), transpose_b=True)
-             + cast(translation)[..., None, :])
-    solved = True
-    if image_metadata is not None:
-        point, residual_s = _capture_point(point, motion)
+        point, residual_s = _capture_point(
+            transform(motion["rotation"], motion["translation"]), motion)
         solved = tf.abs(residual_s) <= MAX_TIME_RESIDUAL_S
     uv_px, lens_valid = _image(point, cast(calibration["intrinsic"]),
                                cast(calibration["width"]), cast(calibration["height"]))

@@ -35,12 +35,15 @@ import onnxruntime
 import tensorflow as tf
 import tf2onnx
 
-from hum3dil_tf import geometry, serve
+from hum3dil_tf import geometry, serve, training
 from hum3dil_tf.model import HUM3DIL  # noqa: F401  (registers the model for load_model)
 
 ONNX_OPSET = 17
-ONNX_TOLERANCE = 1e-4
+# Largest |ONNX Runtime - TensorFlow| accepted, per output. Pixels get 1e-3: near 1000 px one
+# float32 step is 1.2e-4 px, so a few rounding differences already exceed 1e-4 there.
+ONNX_TOLERANCE = {"keypoints_3d": 1e-4, "keypoints_2d": 1e-3}
 TIME_KEYS = ("pose_timestamp", "camera_trigger_time", "camera_readout_done_time")
+DEFAULT_EXPORT_ROOT = "saved_models"
 
 
 def load_model(checkpoint=None, run=None):
@@ -51,6 +54,28 @@ def load_model(checkpoint=None, run=None):
     if not os.path.isfile(path):
         raise FileNotFoundError(f"{path}: no such Keras model file")
     return keras.saving.load_model(path, compile=False)
+
+
+def _resize_weights(in_size, out_size):
+    """[out_size, in_size] weights of one axis of tf.image.resize(bilinear, antialias=True):
+    TensorFlow's ScaleAndTranslate with a triangle kernel as wide as max(in/out, 1) input px."""
+    inv_scale = tf.cast(in_size, tf.float32) / out_size
+    kernel_scale = tf.maximum(inv_scale, 1.0)
+    sample = (tf.range(out_size, dtype=tf.float32) + 0.5) * inv_scale
+    source = tf.range(in_size, dtype=tf.float32) + 0.5
+    weights = tf.nn.relu(1.0 - tf.abs(source[None, :] - sample[:, None]) / kernel_scale)
+    return weights / tf.reduce_sum(weights, axis=1, keepdims=True)
+
+
+def resize_crop(image, crop_height_px, crop_width_px):
+    """uint8 crops [B, h, w, 3] -> float32 [B, H, W, 3] in [0, 1], as
+    hum3dil_tf.data.pipeline.resize_crop (antialiased bilinear), written as two matrix products
+    because tf2onnx cannot convert the ScaleAndTranslate op that tf.image.resize uses."""
+    image = tf.image.convert_image_dtype(image, tf.float32)
+    shape = tf.shape(image)
+    rows = _resize_weights(shape[1], crop_height_px)
+    cols = _resize_weights(shape[2], crop_width_px)
+    return tf.einsum("yh,bhwc,xw->byxc", rows, image, cols)
 
 
 def _check_inputs(inputs):
@@ -117,12 +142,11 @@ def recentre(inputs):
 def preprocess(inputs, config):
     """Serving inputs (hum3dil_tf.serve.INPUT_SPECS) -> the model's input dict (CONTRACTS.md)."""
     inputs = _check_inputs(inputs)
-    image = tf.image.convert_image_dtype(inputs["image"], tf.float32)
     points_vehicle, points_mask = select_points(
         inputs["points_vehicle"], inputs["num_points"], config.max_points)
     points_box = geometry.vehicle_to_box(points_vehicle, inputs["box_3d"]) * points_mask[..., None]
     return {
-        "image": tf.image.resize(image, [config.crop_height_px, config.crop_width_px]),
+        "image": resize_crop(inputs["image"], config.crop_height_px, config.crop_width_px),
         "crop_box": inputs["crop_box"],
         "points_box": points_box,
         "points_mask": points_mask,
@@ -178,6 +202,7 @@ def save_serving_model(model, model_dir, version=None, force=False):
         raise FileExistsError(f"{target}: exists; pass force (--force) to overwrite it")
     os.makedirs(model_dir, exist_ok=True)
     temporary = tempfile.mkdtemp(prefix=f".tmp-{version}-", dir=model_dir)
+    os.chmod(temporary, 0o755)  # mkdtemp makes it private; a server may run as another user
     try:
         archive = keras.export.ExportArchive()
         archive.track(model)
@@ -190,13 +215,31 @@ def save_serving_model(model, model_dir, version=None, force=False):
     return target
 
 
+def _erfc_handler(ctx, node, name, args):
+    """tf2onnx handler for Erfc (exact GELU), which ONNX lacks: erfc(x) = 1 - erf(x)."""
+    node.type = "Erf"
+    dtype = tf2onnx.utils.map_onnx_to_numpy_type(ctx.get_dtype(node.output[0]))
+    one = ctx.make_const(tf2onnx.utils.make_name(f"{name}_one"), np.ones([], dtype))
+    ctx.insert_new_node_on_output("Sub", node.output[0], inputs=[one.output[0], node.output[0]])
+
+
+def _select_handler(ctx, node, name, args):
+    """tf2onnx handler for SelectV2 (tf.where) as ONNX Where. tf2onnx's own rewrites a float
+    select as cond * x + (1 - cond) * y, which turns an infinite unselected branch into NaN."""
+    node.type = "Where"
+
+
+ONNX_HANDLERS = {"Erfc": (_erfc_handler, []), "SelectV2": (_select_handler, [])}
+
+
 def save_onnx(saved_model_dir, onnx_path, opset=ONNX_OPSET):
     """Converts the SavedModel's serving function with tf2onnx into onnx_path, atomically."""
-    loaded = tf.saved_model.load(saved_model_dir)
+    serving_function = getattr(tf.saved_model.load(saved_model_dir), serve.SIGNATURE_NAME)
     temporary = f"{onnx_path}.tmp"
     try:
-        tf2onnx.convert.from_function(getattr(loaded, serve.SIGNATURE_NAME), input_signature=[serve.INPUT_SPECS],
-                                      opset=opset, output_path=temporary)
+        tf2onnx.convert.from_function(serving_function, input_signature=[serve.INPUT_SPECS],
+                                      opset=opset, custom_op_handlers=ONNX_HANDLERS,
+                                      output_path=temporary)
         os.replace(temporary, onnx_path)
     finally:
         if os.path.exists(temporary):
@@ -204,15 +247,60 @@ def save_onnx(saved_model_dir, onnx_path, opset=ONNX_OPSET):
     return onnx_path
 
 
-def onnx_max_abs_diff(saved_model_dir, onnx_path, batches):
-    """Largest |ONNX Runtime - TensorFlow| over the outputs of the batches (input dicts)."""
+def onnx_differences(saved_model_dir, onnx_path, batches):
+    """{output name: largest |ONNX Runtime - TensorFlow|} over batches (serving input dicts);
+    NaN when either gives a NaN."""
     signature = tf.saved_model.load(saved_model_dir).signatures[serve.SIGNATURE_NAME]
     session = onnxruntime.InferenceSession(onnx_path, providers=["CPUExecutionProvider"])
-    output_names = [output.name for output in session.get_outputs()]
-    largest = 0.0
+    largest = dict.fromkeys(serve.OUTPUT_NAMES, 0.0)
     for batch in batches:
         expected = signature(**{name: tf.constant(value) for name, value in batch.items()})
-        actual = dict(zip(output_names, session.run(output_names, batch)))
+        actual = dict(zip(serve.OUTPUT_NAMES, session.run(list(serve.OUTPUT_NAMES), batch)))
         for name in serve.OUTPUT_NAMES:
-            largest = max(largest, float(np.max(np.abs(actual[name] - expected[name].numpy()))))
+            difference = np.max(np.abs(actual[name] - expected[name].numpy()))
+            largest[name] = float(np.maximum(largest[name], difference))  # keeps a NaN
     return largest
+
+
+def check_batches(config, data=None, num_examples=4):
+    """Serving input batches to compare ONNX with TensorFlow on: the first num_examples of the
+    dataset folder data's test split, one batch each (crops differ in size); without data,
+    two batches from the packaged rig (hum3dil_tf.serve.rig_rows), one of them with more
+    points than config.max_points."""
+    if data is not None:
+        return [serve.stack_rows([serve.inputs_from_example(example)])
+                for example in serve.read_examples(data, "test", num_examples)]
+    return [serve.stack_rows(serve.rig_rows(1, config.max_points // 2, seed=0)),
+            serve.stack_rows(serve.rig_rows(3, config.max_points + 100, seed=1))]
+
+
+def export(checkpoint=None, run=None, export_root=DEFAULT_EXPORT_ROOT, name="hum3dil",
+           version=None, force=False, onnx=False, data=None, num_examples=4):
+    """Exports a trained model (load_model's checkpoint or run; with neither, the newest run
+    under runs/, hum3dil_tf.training.newest_run) as
+    export_root/name/<version>/ and, with onnx, export_root/name/<version>.onnx checked
+    against TensorFlow on check_batches (data defaults to the run's data folder).
+    Returns a report dict; raises ValueError, after removing the ONNX file, when ONNX Runtime
+    differs from TensorFlow by more than ONNX_TOLERANCE."""
+    if checkpoint is None and run is None:
+        run = training.newest_run()
+    model = load_model(checkpoint, run)
+    model_dir = os.path.join(export_root, name)
+    saved_model_dir = save_serving_model(model, model_dir, version, force)
+    report = {"saved_model": saved_model_dir, "signature": serve.SIGNATURE_NAME}
+    if not onnx:
+        return report
+    if data is None and run is not None:
+        data = training.read_run_config(run)[2]
+    onnx_path = save_onnx(saved_model_dir, f"{saved_model_dir}.onnx")
+    differences = onnx_differences(
+        saved_model_dir, onnx_path, check_batches(model.config, data, num_examples))
+    report.update(onnx=onnx_path, onnx_opset=ONNX_OPSET, onnx_max_abs_diff=differences,
+                  onnx_checked_on=data or "the packaged rig")
+    failed = {key: value for key, value in differences.items()
+              if not value <= ONNX_TOLERANCE[key]}
+    if failed:
+        os.remove(onnx_path)
+        raise ValueError(f"{onnx_path}: ONNX Runtime differs from TensorFlow by {failed}, more "
+                         f"than {ONNX_TOLERANCE}; the ONNX file was removed")
+    return report

@@ -16,8 +16,9 @@ from hum3dil_tf import losses
 from hum3dil_tf.camera import CALIBRATION_KEYS, IMAGE_METADATA_KEYS
 from hum3dil_tf.config import ModelConfig
 from hum3dil_tf.geometry import box_to_vehicle
-from hum3dil_tf.layers import (CameraProjection, DepthMap, JointHead, PixelSampling, PointNet2Encoder,
-                               PointNetEncoder, PointTokens, TransformerEncoder, UNet)
+from hum3dil_tf.layers import (CameraProjection, DepthMap, JointHead, PixelSampling,
+                               PointNet2Encoder, PointNetEncoder, PointTokens,
+                               TransformerEncoder, UNet)
 
 INPUT_KEYS = ("image", "crop_box", "points_box", "points_mask", "box_3d",
               *CALIBRATION_KEYS, *IMAGE_METADATA_KEYS)
@@ -39,6 +40,8 @@ def make_backbone(config):
 class HUM3DIL(keras.Model):
     """3D keypoints of one pedestrian from a camera crop and the LiDAR points in its box.
 
+    The U-Net sees the RGB crop (in [0, 1]) and the depth image D (m, 0 where no point falls;
+    points masked out or not validly projected are left out of D and get zero pixel features).
     Ablations (config.use_rgb / use_depth): the missing channels are dropped from the U-Net's
     input (3 RGB + 1 depth channels in the full model), so the first convolution shrinks;
     at least one of the two is needed. With use_rff=False the raw box-frame xyz replaces the
@@ -68,7 +71,8 @@ class HUM3DIL(keras.Model):
                 raise ValueError(f"config.{name}: {getattr(config, name)} is not divisible by "
                                  f"{self.unet.size_multiple_px} (2^(len(unet_filters) - 1))")
         self.camera_projection = CameraProjection(name="camera_projection")
-        self.depth_map = DepthMap(config.crop_height_px, config.crop_width_px, name="depth_map")
+        self.depth_map = (DepthMap(config.crop_height_px, config.crop_width_px, name="depth_map")
+                          if config.use_depth else None)
         self.pixel_sampling = PixelSampling(name="pixel_sampling")
         self.point_tokens = PointTokens(config.fourier_dim, config.fourier_sigma, config.use_rff,
                                         config.seed, name="point_tokens")
@@ -81,6 +85,7 @@ class HUM3DIL(keras.Model):
 
     @property
     def image_channels(self):
+        """Channels of the U-Net's input."""
         return 3 * self.config.use_rgb + self.config.use_depth
 
     def build(self, inputs_shape):
@@ -118,12 +123,12 @@ class HUM3DIL(keras.Model):
         uv_px, depth_m, valid = self.camera_projection(
             box_to_vehicle(points_box, box_3d), calibration, image_metadata)
         crop_uv_px = self._crop_pixels(uv_px, inputs["crop_box"])
-        seen = mask * tf.cast(valid, mask.dtype)
+        projected = mask * tf.cast(valid, mask.dtype)  # real points with a valid projection
         channels = [inputs["image"]] if c.use_rgb else []
         if c.use_depth:
-            channels.append(self.depth_map(crop_uv_px, depth_m, seen))
+            channels.append(self.depth_map(crop_uv_px, depth_m, projected))
         features = self.unet(tf.concat(channels, axis=-1), training=training)
-        pixel_features = self.pixel_sampling(features, crop_uv_px, seen)
+        pixel_features = self.pixel_sampling(features, crop_uv_px, projected)
         image_size_px = tf.stack([inputs["width"], inputs["height"]], axis=-1)
         tokens = self.point_tokens(inputs["intrinsic"], image_size_px, pixel_features,
                                    points_box, mask)
@@ -163,7 +168,8 @@ class HUM3DIL(keras.Model):
         self.loss_3d_tracker.update_state(terms["loss_3d"])
         self.loss_2d_tracker.update_state(terms["loss_2d"])
         # Weighted by joint: over an epoch this is MPJPE over all labelled 3D joints.
-        self.mpjpe_3d_tracker.update_state(errors_cm, sample_weight=labelled_3d)
+        self.mpjpe_3d_tracker.update_state(errors_cm,
+                                           sample_weight=tf.cast(labelled_3d, errors_cm.dtype))
         return {metric.name: metric.result() for metric in self.metrics}
 
     @property
@@ -171,17 +177,27 @@ class HUM3DIL(keras.Model):
         return [self.loss_tracker, self.loss_3d_tracker, self.loss_2d_tracker,
                 self.mpjpe_3d_tracker]
 
+    @staticmethod
+    def _unpack(data):
+        inputs, labels, sample_weight = keras.utils.unpack_x_y_sample_weight(data)
+        if sample_weight is not None:
+            raise ValueError("sample_weight: not supported (the losses are masked by the "
+                             "keypoint visibilities)")
+        return inputs, labels
+
     def train_step(self, data):
-        inputs, labels, _ = keras.utils.unpack_x_y_sample_weight(data)
+        inputs, labels = self._unpack(data)
         with tf.GradientTape() as tape:
             outputs = self(inputs, training=True)
             terms, errors_cm, labelled_3d = self._loss_terms(outputs, labels)
-        gradients = tape.gradient(terms["loss"], self.trainable_variables)
+        # tf.distribute sums the gradients of the replicas: scale them so that they average.
+        replicas = tf.distribute.get_strategy().num_replicas_in_sync
+        gradients = tape.gradient(terms["loss"] / replicas, self.trainable_variables)
         self.optimizer.apply(gradients, self.trainable_variables)
         return self._update_metrics(terms, errors_cm, labelled_3d)
 
     def test_step(self, data):
-        inputs, labels, _ = keras.utils.unpack_x_y_sample_weight(data)
+        inputs, labels = self._unpack(data)
         outputs = self(inputs, training=False)
         return self._update_metrics(*self._loss_terms(outputs, labels))
 

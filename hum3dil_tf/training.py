@@ -17,6 +17,7 @@ import csv
 import dataclasses
 import glob
 import json
+import math
 import os
 import re
 
@@ -25,11 +26,12 @@ import tensorflow as tf
 
 from hum3dil_tf import plots
 from hum3dil_tf.config import ModelConfig, TrainConfig
-from hum3dil_tf.data import pipeline
+from hum3dil_tf.data import pipeline, schema
 from hum3dil_tf.model import build_model
 
 MONITOR = "val_mpjpe_3d_cm"
 _EPOCH_FILE = re.compile(r"epoch-(\d+)\.keras$")
+EPOCH_SEED_STRIDE = 1000003  # the data of epoch e is drawn with seed * stride + e
 
 
 def make_optimizer(train_config, steps_per_epoch):
@@ -87,18 +89,29 @@ def read_run_config(run_dir):
 
 
 class _SkippedRecords(keras.callbacks.Callback):
-    """Prints at the end of each epoch how many records failed to parse and were skipped."""
+    """Prints at the end of each epoch which records failed to parse and were skipped."""
 
-    def __init__(self, counter):
+    def __init__(self, bad_records):
         super().__init__()
-        self.counter = counter
+        self.bad_records = bad_records
+
+    def on_epoch_begin(self, epoch, logs=None):
+        self.bad_records.reset()
 
     def on_epoch_end(self, epoch, logs=None):
-        skipped = int(self.counter.numpy())
-        if skipped:
-            print(f"epoch {epoch + 1}: skipped {skipped} records that failed to parse")
+        if self.bad_records.count:
+            print(f"epoch {epoch + 1}: {self.bad_records.summary()}")
         if logs is not None:
-            logs["skipped_records"] = skipped
+            logs["skipped_records"] = self.bad_records.count
+
+
+def count_steps_per_epoch(data_dir, train_config):
+    """Steps for one pass over the training split: ceil(records / batch size)."""
+    files = schema.split_files(data_dir, "train")
+    if not files:
+        raise FileNotFoundError(f"{data_dir}/train: no *.tfrecord shards")
+    records = int(tf.data.TFRecordDataset(files).reduce(0, lambda n, _: n + 1))
+    return max(1, math.ceil(records / train_config.batch_size))
 
 
 def train(model_config, train_config, data_dir, run_dir, resume=False, strategy_name="default",
@@ -121,11 +134,10 @@ def train(model_config, train_config, data_dir, run_dir, resume=False, strategy_
 
     keras.utils.set_random_seed(train_config.seed)
     strategy = make_strategy(strategy_name)
-    train_data = pipeline.TrainingData(
-        data_dir, model_config, batch_size=train_config.batch_size,
-        frac_3d=train_config.frac_3d, augment=train_config.augment)
-    steps = train_config.steps_per_epoch or train_data.steps_per_epoch
-    val_data = pipeline.eval_dataset(data_dir, "val", model_config, train_config.batch_size)
+    bad_records = pipeline.BadRecords()
+    steps = train_config.steps_per_epoch or count_steps_per_epoch(data_dir, train_config)
+    val_data = pipeline.build_dataset(data_dir, "val", model_config, train_config.batch_size,
+                                      training=False, bad_records=bad_records)
 
     with strategy.scope():
         if checkpoint:
@@ -142,12 +154,14 @@ def train(model_config, train_config, data_dir, run_dir, resume=False, strategy_
                                         mode="min", save_best_only=True,
                                         initial_value_threshold=best),
         keras.callbacks.TensorBoard(os.path.join(run_dir, "logs")),
-        _SkippedRecords(train_data.skipped_records),
+        _SkippedRecords(bad_records),
         keras.callbacks.CSVLogger(os.path.join(run_dir, "history.csv"), append=True),
     ]
     for epoch in range(start_epoch, train_config.epochs):
-        dataset = train_data.dataset(seed=(train_config.seed, epoch)).take(steps)
-        train_data.skipped_records.assign(0)
+        dataset = pipeline.build_dataset(
+            data_dir, "train", model_config, train_config.batch_size, training=True,
+            frac_3d=train_config.frac_3d, augment=train_config.augment,
+            seed=train_config.seed * EPOCH_SEED_STRIDE + epoch, bad_records=bad_records)
         model.fit(dataset, validation_data=val_data, initial_epoch=epoch, epochs=epoch + 1,
                   steps_per_epoch=steps, callbacks=callbacks, verbose=verbose)
     history = read_history(run_dir)

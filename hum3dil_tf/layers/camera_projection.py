@@ -1,4 +1,4 @@
-"""CameraProjection: Waymo's camera model (`hum3dil_tf.camera.project_points`) as a Keras layer."""
+"""CameraProjection: Waymo's camera model (hum3dil_tf.camera.project_points) as a Keras layer."""
 
 import keras
 
@@ -13,8 +13,8 @@ class CameraProjection(keras.layers.Layer):
     (uv_px [..., N, 2], depth_m [..., N], valid [..., N] bool); `calibration` holds
     `camera.CALIBRATION_KEYS`, `image_metadata` `camera.IMAGE_METADATA_KEYS` or is None
     (global shutter); their values are arrays or tensors (Keras refuses plain Python numbers
-    in positional arguments). Inputs are never autocast: poses and times need their precision, and the
-    projection runs in the dtype of the points.
+    in positional arguments). Inputs are never autocast: poses and times need their precision,
+    and the projection runs in the dtype of the points.
     """
 
     def __init__(self, **kwargs):

@@ -53,7 +53,8 @@ class PointTokens(keras.layers.Layer):
     def call(self, intrinsic, image_size_px, pixel_features, points_box, mask):
         position = self.fourier(points_box) if self.use_rff else points_box
         camera = self.camera_values(intrinsic, image_size_px)
-        camera = tf.broadcast_to(camera[:, None, :], [*tf.unstack(tf.shape(points_box)[:2]), 9])
+        camera = tf.broadcast_to(camera[:, None, :],
+                                 tf.concat([tf.shape(points_box)[:2], [9]], axis=0))
         tokens = tf.concat([camera, pixel_features, position], axis=-1)
         return tokens * tf.cast(mask, tokens.dtype)[..., None]
 

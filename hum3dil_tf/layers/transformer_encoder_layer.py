@@ -21,7 +21,8 @@ class TransformerEncoderLayer(keras.layers.Layer):
     def __init__(self, embed_dim, num_heads, mlp_dim, dropout=0.0, **kwargs):
         super().__init__(**kwargs)
         if embed_dim % num_heads:
-            raise ValueError(f"embed_dim ({embed_dim}) must be divisible by num_heads ({num_heads})")
+            raise ValueError(
+                f"embed_dim ({embed_dim}) must be divisible by num_heads ({num_heads})")
         self.embed_dim = embed_dim
         self.num_heads = num_heads
         self.mlp_dim = mlp_dim

@@ -21,13 +21,9 @@ def _dot(a, b):
     return np.einsum("...i,...i->...", a, b)
 
 
-def _nearest_positive(*candidates):
-    """Elementwise smallest candidate > _EPS_M, np.inf when there is none."""
-    best = np.full(np.shape(candidates[0]), np.inf)
-    for t in candidates:
-        t = np.where(np.isfinite(t) & (t > _EPS_M), t, np.inf)
-        best = np.minimum(best, t)
-    return best
+def _in_front(t):
+    """t where it is a finite distance > _EPS_M, else np.inf."""
+    return np.where(np.isfinite(t) & (t > _EPS_M), t, np.inf)
 
 
 @dataclasses.dataclass
@@ -43,30 +39,47 @@ class Capsule:
         return (self.a + self.b) / 2, np.linalg.norm(self.b - self.a) / 2 + self.radius_m
 
     def intersect(self, origins, directions):
-        # Infinite cylinder first, then the two end spheres (Inigo Quilez's formulation).
+        # Infinite cylinder first, then the end sphere on the hit's side (Inigo Quilez's
+        # formulation); only rays that meet the infinite cylinder go past the first test.
         ba = self.b - self.a
-        oa = origins - self.a
         baba = ba @ ba
+        oa = origins - self.a
         bard = directions @ ba
         baoa = oa @ ba
-        rdoa = _dot(directions, oa)
-        oaoa = _dot(oa, oa)
         k2 = baba - bard * bard
-        k1 = baba * rdoa - baoa * bard
-        k0 = baba * oaoa - baoa * baoa - self.radius_m**2 * baba
+        k1 = baba * _dot(directions, oa) - baoa * bard
+        k0 = baba * _dot(oa, oa) - baoa * baoa - self.radius_m**2 * baba
         h = k1 * k1 - k2 * k0
-        hit = h >= 0
-        sqrt_h = np.sqrt(np.where(hit, h, 0.0))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t_side = (-k1 - sqrt_h) / k2
+        t = np.full(len(origins), np.inf)
+        rows = np.flatnonzero(h >= 0)
+        if not len(rows):
+            return t
+        k2, k1, bard, baoa = k2[rows], k1[rows], bard[rows], baoa[rows]
         # Rays parallel to the axis meet only the end sphere on their own side.
-        y = np.where(k2 > _EPS_M, baoa + t_side * bard, baoa)
-        on_side = hit & (k2 > _EPS_M) & (y > 0) & (y < baba)
-        cap_oc = np.where((y <= 0)[:, None], oa, origins - self.b)
-        cap_b = _dot(directions, cap_oc)
+        parallel = k2 <= _EPS_M
+        t_side = (-k1 - np.sqrt(h[rows])) / np.where(parallel, 1.0, k2)
+        y = np.where(parallel, baoa, baoa + t_side * bard)
+        on_side = ~parallel & (y > 0) & (y < baba)
+        cap_oc = np.where((y <= 0)[:, None], oa[rows], origins[rows] - self.b)
+        cap_b = _dot(directions[rows], cap_oc)
         cap_h = cap_b * cap_b - (_dot(cap_oc, cap_oc) - self.radius_m**2)
-        t_cap = np.where(hit & (cap_h > 0), -cap_b - np.sqrt(np.maximum(cap_h, 0.0)), np.inf)
-        return _nearest_positive(np.where(on_side, t_side, t_cap))
+        t_cap = np.where(cap_h > 0, -cap_b - np.sqrt(np.maximum(cap_h, 0.0)), np.inf)
+        t[rows] = np.where(on_side, t_side, t_cap)
+        return _in_front(t)
+
+    def moved(self, rotation, translation):
+        """The capsule after x -> rotation @ x + translation."""
+        return dataclasses.replace(
+            self, a=rotation @ self.a + translation, b=rotation @ self.b + translation)
+
+    def extent(self):
+        """Axis-aligned bounds (lo [3], hi [3]) in the current frame."""
+        return np.minimum(self.a, self.b) - self.radius_m, np.maximum(self.a, self.b) + self.radius_m
+
+    def support_points(self, directions):
+        """Points of the surface farthest along each unit direction [k, 3] (both ends)."""
+        offsets = self.radius_m * directions
+        return np.concatenate([self.a + offsets, self.b + offsets])
 
     def normal(self, points):
         ba = self.b - self.a
@@ -87,6 +100,22 @@ class Ellipsoid:
     def bounding_sphere(self):
         return self.centre, float(np.max(self.radii_m))
 
+    def moved(self, rotation, translation):
+        """The ellipsoid after x -> rotation @ x + translation."""
+        return dataclasses.replace(
+            self, centre=rotation @ self.centre + translation, axes=rotation @ self.axes)
+
+    def extent(self):
+        """Axis-aligned bounds (lo [3], hi [3]) in the current frame."""
+        half = np.sqrt(((self.axes * self.radii_m) ** 2).sum(axis=1))
+        return self.centre - half, self.centre + half
+
+    def support_points(self, directions):
+        """Points of the surface farthest along each unit direction [k, 3]."""
+        shape = (self.axes * self.radii_m**2) @ self.axes.T
+        stretched = directions @ shape
+        return self.centre + stretched / np.sqrt(_dot(stretched, directions))[:, None]
+
     def to_local(self, points):
         """Points [n, 3] -> local coordinates scaled by the radii (the unit sphere's)."""
         return ((points - self.centre) @ self.axes) / self.radii_m
@@ -99,7 +128,7 @@ class Ellipsoid:
         c = _dot(o, o) - 1.0
         h = b * b - a * c
         t = np.where(h >= 0, (-b - np.sqrt(np.maximum(h, 0.0))) / a, np.inf)
-        return _nearest_positive(t)
+        return _in_front(t)
 
     def normal(self, points):
         gradient = (self.to_local(points) / self.radii_m) @ self.axes.T
@@ -118,25 +147,37 @@ class Box:
     def bounding_sphere(self):
         return self.centre, float(np.linalg.norm(self.half_size_m))
 
+    def moved(self, rotation, translation):
+        """The box after x -> rotation @ x + translation."""
+        return dataclasses.replace(
+            self, centre=rotation @ self.centre + translation, axes=rotation @ self.axes)
+
+    def extent(self):
+        """Axis-aligned bounds (lo [3], hi [3]) in the current frame."""
+        half = (np.abs(self.axes) * self.half_size_m).sum(axis=1)
+        return self.centre - half, self.centre + half
+
+    def support_points(self, directions):
+        """The 8 corners (they contain the farthest point along any direction)."""
+        signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
+        return self.centre + (signs * self.half_size_m) @ self.axes.T
+
     def to_local(self, points):
         """Points [n, 3] -> local coordinates in metres (origin at the centre)."""
         return (points - self.centre) @ self.axes
 
     def intersect(self, origins, directions):
+        # Slabs; a ray parallel to a slab gets -inf/+inf bounds inside it and a miss outside
+        # (fmin/fmax skip the NaN of a ray starting exactly on a face).
         o = self.to_local(origins)
-        d = directions @ self.axes
         with np.errstate(divide="ignore", invalid="ignore"):
-            inv = 1.0 / d
+            inv = 1.0 / (directions @ self.axes)
             t1 = (-self.half_size_m - o) * inv
             t2 = (self.half_size_m - o) * inv
-        # Rays parallel to a slab: inside it for every t, or never.
-        inside = np.abs(o) <= self.half_size_m
-        t_near = np.where(d == 0, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2))
-        t_far = np.where(d == 0, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2))
-        t_enter = t_near.max(axis=-1)
-        t_exit = t_far.min(axis=-1)
-        hit = (t_enter <= t_exit) & (t_exit > _EPS_M)
-        return _nearest_positive(np.where(hit, t_enter, np.inf))
+        t_enter = np.fmax.reduce(np.fmin(t1, t2), axis=-1)
+        t_exit = np.fmin.reduce(np.fmax(t1, t2), axis=-1)
+        hit = (t_enter <= t_exit) & (t_enter > _EPS_M)
+        return np.where(hit, t_enter, np.inf)
 
     def normal(self, points):
         local = self.to_local(points) / self.half_size_m
@@ -160,7 +201,7 @@ class GroundPlane:
     def intersect(self, origins, directions):
         with np.errstate(divide="ignore", invalid="ignore"):
             t = (self.height_m - origins[:, 2]) / directions[:, 2]
-        return _nearest_positive(np.where(directions[:, 2] < 0, t, np.inf))
+        return _in_front(np.where(directions[:, 2] < 0, t, np.inf))
 
     def normal(self, points):
         return np.broadcast_to(np.array([0.0, 0.0, 1.0]), points.shape)
@@ -177,18 +218,18 @@ def _tile_cones(origins, directions):
     return apex, axis, np.arccos(cos_angle.min(axis=1)), spread
 
 
-def _tiles_near(sphere, cones):
-    """Boolean [T]: the tiles whose cone can meet the sphere (centre, radius)."""
+def _near_tiles(spheres, cones):
+    """[S, T] booleans: whether tile t's cone can meet sphere s; spheres [S, 4] (centre,
+    radius). Also the distance [S, T] from each tile's apex to the near side of each sphere."""
     apex, axis, half_angle, spread = cones
-    centre, radius = sphere
-    to_centre = centre - apex
+    to_centre = spheres[:, None, :3] - apex
     distance = np.linalg.norm(to_centre, axis=-1)
-    reach = radius + spread
+    reach = spheres[:, 3:] + spread
     inside = distance <= reach
     safe = np.where(inside, 1.0, distance)
     angle = np.arccos(np.clip(_dot(to_centre, axis) / safe, -1.0, 1.0))
     margin = np.arcsin(np.clip(reach / safe, 0.0, 1.0))
-    return inside | (angle <= half_angle + margin)
+    return inside | (angle <= half_angle + margin), distance - reach
 
 
 def first_hit(solids, origins, directions):
@@ -196,28 +237,67 @@ def first_hit(solids, origins, directions):
 
     origins, directions: [T, M, 3] tiles of rays (directions unit length).
     Returns distance_m [T, M] (np.inf on a miss) and solid index [T, M] (-1 on a miss).
+    Solids are visited nearest first, and a solid is skipped on tiles whose rays all hit
+    something nearer than it.
     """
     num_tiles, per_tile = origins.shape[:2]
     distance = np.full((num_tiles, per_tile), np.inf)
     index = np.full((num_tiles, per_tile), -1)
     cones = _tile_cones(origins, directions)
-    for k, solid in enumerate(solids):
-        sphere = solid.bounding_sphere()
-        tiles = np.arange(num_tiles) if sphere is None else np.flatnonzero(_tiles_near(sphere, cones))
+    bounded = [k for k, solid in enumerate(solids) if solid.bounding_sphere() is not None]
+    spheres = np.array([[*solids[k].bounding_sphere()[0], solids[k].bounding_sphere()[1]]
+                        for k in bounded]).reshape(-1, 4)
+    near, near_m = _near_tiles(spheres, cones)
+    candidates = dict(zip(bounded, near))
+    near_m = dict(zip(bounded, near_m))
+    order = sorted(range(len(solids)), key=lambda k: near_m[k].min(initial=np.inf)
+                   if k in near_m else -np.inf)
+    farthest = np.full(num_tiles, np.inf)  # per tile, the farthest current hit
+    for k in order:
+        if k in candidates:
+            tiles = np.flatnonzero(candidates[k] & (farthest > near_m[k]))
+        else:
+            tiles = np.arange(num_tiles)
         if not len(tiles):
             continue
-        t = solid.intersect(origins[tiles].reshape(-1, 3), directions[tiles].reshape(-1, 3))
+        t = solids[k].intersect(origins[tiles].reshape(-1, 3), directions[tiles].reshape(-1, 3))
         t = t.reshape(len(tiles), per_tile)
         closer = t < distance[tiles]
         distance[tiles] = np.where(closer, t, distance[tiles])
         index[tiles] = np.where(closer, k, index[tiles])
+        farthest[tiles] = distance[tiles].max(axis=1)
     return distance, index
+
+
+def grouped(index):
+    """(k, rows) for each solid index k >= 0 in index [n]: rows are where index == k."""
+    order = np.argsort(index, kind="stable")
+    values, starts = np.unique(index[order], return_index=True)
+    for k, rows in zip(values, np.split(order, starts[1:])):
+        if k >= 0:
+            yield k, rows
 
 
 def hit_normals(solids, index, points):
     """Unit normals [n, 3] at points [n, 3] on the solids index [n] (-1: zeros)."""
     normals = np.zeros_like(points)
-    for k in np.unique(index[index >= 0]):
-        rows = index == k
+    for k, rows in grouped(index):
         normals[rows] = solids[k].normal(points[rows])
     return normals
+
+
+def to_tiles(grid, tile_h, tile_w):
+    """[H, W, ...] -> [T, tile_h * tile_w, ...] row-major tiles (edges padded by repetition)."""
+    h, w = grid.shape[:2]
+    rows, cols = -(-h // tile_h), -(-w // tile_w)
+    pad = [(0, rows * tile_h - h), (0, cols * tile_w - w)] + [(0, 0)] * (grid.ndim - 2)
+    padded = np.pad(grid, pad, mode="edge")
+    tiled = padded.reshape(rows, tile_h, cols, tile_w, *grid.shape[2:]).swapaxes(1, 2)
+    return tiled.reshape(rows * cols, tile_h * tile_w, *grid.shape[2:])
+
+
+def from_tiles(tiled, h, w, tile_h, tile_w):
+    """Inverse of to_tiles: [T, tile_h * tile_w, ...] -> [h, w, ...]."""
+    rows, cols = -(-h // tile_h), -(-w // tile_w)
+    grid = tiled.reshape(rows, cols, tile_h, tile_w, *tiled.shape[2:]).swapaxes(1, 2)
+    return grid.reshape(rows * tile_h, cols * tile_w, *tiled.shape[2:])[:h, :w]

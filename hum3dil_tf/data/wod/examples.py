@@ -29,7 +29,7 @@ PEDESTRIAN = 2  # WOD Label.Type / BoxType
 
 DROP_REASONS = {
     "no_keypoints": "pedestrian labels with neither 2D nor 3D keypoints",
-    "no_3d_box": "camera labels with keypoints but no associated pedestrian laser box",
+    "no_3d_box": "keypoints but no pedestrian laser box (no association, or no box row)",
     "no_points": "no LiDAR point in the enlarged 3D box",
     "outside_every_image": "3D keypoints but no camera box in any image (or a box off its image)",
     "corrupt": "records, rows or files that could not be decoded",
@@ -125,7 +125,9 @@ def keypoint_arrays(types, locations, occluded, order):
 
     types: [K] WOD type ids; locations: [K, D]; occluded: [K] is_occluded flags; order: the 14
     type ids of LASER_TYPE_IDS or CAMERA_TYPE_IDS. Types outside the order are left out."""
-    locations = np.asarray(locations, np.float64).reshape(len(types), -1)
+    locations = np.asarray(locations, np.float64)
+    if locations.ndim != 2 or len(locations) != len(types):
+        raise CorruptError(f"keypoints: {len(types)} types for locations of shape {locations.shape}")
     out = np.zeros((keypoints.NUM_JOINTS, locations.shape[1]))
     visibility = np.zeros(keypoints.NUM_JOINTS, np.int64)
     index = {type_id: i for i, type_id in enumerate(order)}

@@ -30,7 +30,7 @@ def decode_matrix(compressed):
     Raises zlib.error for bytes that are not zlib data and ValueError when the number of values
     does not match the dims."""
     matrix = proto.MatrixFloat.FromString(zlib.decompress(compressed))
-    values = np.asarray(matrix.data, np.float32)
+    values = np.fromiter(matrix.data, np.float32, len(matrix.data))
     dims = tuple(matrix.shape.dims)
     if values.size != int(np.prod(dims)):
         raise ValueError(f"MatrixFloat: {values.size} values do not fill its shape {dims}")

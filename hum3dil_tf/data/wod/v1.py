@@ -138,7 +138,8 @@ def frame_sensors(frame):
 
 
 def _error_text(error):
-    return re.sub(r"\{\{.*?\}\}\s*", "", error.message).strip()
+    """The message of a TensorFlow error without its op and function-node decorations."""
+    return re.sub(r"\{\{.*?\}\}|\[Op:\w+\]|\s*name:\s*$", "", error.message).strip()
 
 
 def frames(path) -> Iterator:

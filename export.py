@@ -1,0 +1,42 @@
+"""Export a trained HUM3DIL model for TF Serving (SavedModel) and, with --onnx, as ONNX.
+
+  python export.py [--checkpoint PATH | --run DIR] [--name hum3dil] [--version N] [--onnx]
+
+writes saved_models/<name>/<N>/ (next free version by default) and saved_models/<name>/<N>.onnx.
+See hum3dil_tf/export.py and docs/serving.md.
+"""
+
+import argparse
+import json
+
+from hum3dil_tf import export
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    source = parser.add_mutually_exclusive_group()
+    source.add_argument("--checkpoint", help="a .keras model file")
+    source.add_argument("--run", help="a training run folder (its best.keras); default: the "
+                                      "newest run under runs/")
+    parser.add_argument("--export-root", default=export.DEFAULT_EXPORT_ROOT,
+                        help="folder TF Serving watches (default: %(default)s)")
+    parser.add_argument("--name", default="hum3dil", help="model name (default: %(default)s)")
+    parser.add_argument("--version", type=int, help="version number (default: the next free one)")
+    parser.add_argument("--force", action="store_true", help="overwrite an existing version")
+    parser.add_argument("--onnx", action="store_true",
+                        help=f"also write <version>.onnx (opset {export.ONNX_OPSET}) and check "
+                             "it against TensorFlow")
+    parser.add_argument("--data", help="dataset folder whose test examples the ONNX check uses "
+                                       "(default: the run's, else the packaged rig)")
+    parser.add_argument("--n", type=int, default=4, help="examples for the ONNX check")
+    args = parser.parse_args(argv)
+    report = export.export(
+        checkpoint=args.checkpoint, run=args.run, export_root=args.export_root, name=args.name,
+        version=args.version, force=args.force, onnx=args.onnx, data=args.data,
+        num_examples=args.n)
+    print(json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()

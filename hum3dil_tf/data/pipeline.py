@@ -1,0 +1,343 @@
+"""The tf.data input pipeline: TFRecord shards -> (x, y) batches of docs/CONTRACTS.md.
+
+Order, as in tensorflow/models: files -> parallel interleave over the shards -> shuffle ->
+map(decode, AUTOTUNE) -> batch -> prefetch. Decoding parses a record (`schema.parse_example`),
+decodes and resizes the JPEG crop, re-expresses the points and the 3D joints in the box frame
+and shuffles and trims, or zero-pads, the points to max_points with a mask (`sample_points`).
+
+Depth: the pipeline does not build the depth channel. The model renders it (its DepthMap
+layer) from the same `points_box` and calibration it gets here, so training, evaluation and
+the exported serving graph share one code path.
+
+Training (`build_dataset(..., training=True)`): two streams, the examples with 3D labels (any
+keypoints/3d_visibility > 0) and the others (2D-only), each shuffled, repeated on its own and
+batched at its own size, n3 = round(frac_3d * B) (halves round up) and B - n3; each batch
+zips one of each, so EVERY batch holds exactly n3 3D-labelled examples. The 3D examples sit
+in evenly spaced slots of the batch, so the contiguous per-replica slices that
+tf.distribute cuts from a global batch share them fairly. The batches never end (use
+steps_per_epoch); a stream that a batch needs but that holds no example raises an
+InvalidArgumentError naming it (after one pass over the split finds none). Optional
+augmentation (`augment.augment_example`). Random choices are stateless, drawn from `seed`:
+the same seed gives the same batches.
+
+Evaluation (`training=False`): one pass, in file and record order, no shuffle, no
+augmentation; the last batch may be smaller. x also holds `id` (string [B]) and
+`num_points` (int32 [B], the points of the record before trimming), METADATA_KEYS, which the
+model ignores. Points are trimmed with a seed drawn from the example's id, so an example is
+always sampled alike.
+
+Bad records: a record that does not parse (garbage bytes, a feature of the wrong size or not
+finite, an image that is not a JPEG) is skipped, logged as a warning with its file, its index
+in the file and the reason, and counted in a `BadRecords` (show `summary()` at the end of an
+epoch). The check runs on every record without raising: parsing runs in a nested one-element
+dataset with `ignore_errors`, and only a failure takes the slow Python path that logs it. A
+shard whose TFRecord framing is damaged (truncated, bad checksum) ends at the damage, with
+TensorFlow's own warning. In training, both streams check every record; the 2D-only one (the 3D
+one when frac_3d = 1) logs and counts them, so each bad record is reported once per pass over
+that stream. A JPEG truncated after a valid header decodes as far as it goes, the rest
+filled in (tf.io.decode_jpeg's try_recover_truncated).
+"""
+
+import collections
+import logging
+import math
+import re
+import threading
+
+import tensorflow as tf
+
+from hum3dil_tf import geometry
+from hum3dil_tf.camera import CALIBRATION_KEYS, IMAGE_METADATA_KEYS
+from hum3dil_tf.config import TrainConfig
+from hum3dil_tf.data import schema
+from hum3dil_tf.data.augment import augment_example
+from hum3dil_tf.data.points import sample_points
+
+# Model inputs that an example carries unchanged; x adds points_box and points_mask.
+UNCHANGED_INPUT_KEYS = ("image", "crop_box", "box_3d", *CALIBRATION_KEYS, *IMAGE_METADATA_KEYS)
+METADATA_KEYS = ("id", "num_points")
+
+SHARDS_READ_AT_ONCE = 8
+REASON_CHARS = 200
+
+_log = logging.getLogger(__name__)
+
+
+class BadRecords:
+    """The records skipped because they do not parse: a count per file (thread-safe)."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._per_file = collections.Counter()
+
+    @property
+    def count(self):
+        """Records skipped since the last reset()."""
+        with self._lock:
+            return sum(self._per_file.values())
+
+    def add(self, path, index, reason):
+        """Counts record `index` (0-based) of file `path` as skipped and logs why."""
+        with self._lock:
+            self._per_file[path] += 1
+        _log.warning("skipped record %d of %s: %s", index, path, reason)
+
+    def summary(self):
+        """One line with the count and the files, e.g. for the end of an epoch; '' if none."""
+        with self._lock:
+            if not self._per_file:
+                return ""
+            files = ", ".join(f"{path} ({n})" for path, n in sorted(self._per_file.items()))
+            return f"skipped {sum(self._per_file.values())} records that do not parse: {files}"
+
+    def reset(self):
+        with self._lock:
+            self._per_file.clear()
+
+
+def resize_crop(image, crop_height_px, crop_width_px):
+    """A crop [h, w, 3] (uint8, or float in [0, 1]) -> float32 [H, W, 3] in [0, 1], bilinear
+    (antialiased when shrinking)."""
+    image = tf.image.convert_image_dtype(image, tf.float32)
+    return tf.image.resize(image, [crop_height_px, crop_width_px], method="bilinear",
+                           antialias=True)
+
+
+def decode_example(serialized, crop_height_px, crop_width_px):
+    """One serialized record -> an example: a dict in the vehicle frame.
+
+    Keys: the calibration and image metadata of docs/CONTRACTS.md (unbatched: extrinsic, pose,
+    frame_pose [4, 4], times scalars, width and height float32, rolling_shutter_direction
+    int32), `image` [H, W, 3] in [0, 1], `crop_box` [4], `box_3d` [7], `points` [N, 3]
+    (vehicle frame, m), `keypoints_3d` [14, 3] (vehicle frame, m), `keypoints_2d` [14, 2]
+    (px), both visibilities int32 [14], and `id`. Raises InvalidArgumentError for a record
+    that does not parse (see schema.parse_example).
+    """
+    features = schema.parse_example(serialized)
+    image = tf.io.decode_jpeg(features["image/encoded"], channels=3,
+                              try_recover_truncated=True, acceptable_fraction=0.0)
+    pose_timestamp, shutter, trigger, readout_done = tf.unstack(features["camera/timing"])
+    return {
+        "id": features["id"],
+        "image": resize_crop(image, crop_height_px, crop_width_px),
+        "crop_box": features["image/crop_box"],
+        "points": features["lidar/points"],
+        "box_3d": features["box/3d"],
+        "intrinsic": features["camera/intrinsic"],
+        "extrinsic": tf.reshape(features["camera/extrinsic"], [4, 4]),
+        "width": tf.cast(features["camera/width"], tf.float32),
+        "height": tf.cast(features["camera/height"], tf.float32),
+        "rolling_shutter_direction": tf.cast(features["camera/rolling_shutter_direction"],
+                                             tf.int32),
+        "pose": tf.reshape(features["camera/pose"], [4, 4]),
+        "velocity": features["camera/velocity"],
+        "pose_timestamp": pose_timestamp,
+        "shutter": shutter,
+        "camera_trigger_time": trigger,
+        "camera_readout_done_time": readout_done,
+        "frame_pose": tf.reshape(features["frame/pose"], [4, 4]),
+        "keypoints_3d": tf.reshape(features["keypoints/3d"], [14, 3]),
+        "keypoints_3d_visibility": tf.cast(features["keypoints/3d_visibility"], tf.int32),
+        "keypoints_2d": tf.reshape(features["keypoints/2d"], [14, 2]),
+        "keypoints_2d_visibility": tf.cast(features["keypoints/2d_visibility"], tf.int32),
+    }
+
+
+def to_model_inputs(example, max_points, seed=None):
+    """An example of decode_example -> (x, y) of docs/CONTRACTS.md, unbatched.
+
+    Points and 3D joints go to the box frame; the points are shuffled and trimmed or padded
+    to max_points (sample_points with `seed`); unlabelled joints (visibility 0) are zeros.
+    x also holds METADATA_KEYS (`id`, `num_points`).
+    """
+    box_3d = example["box_3d"]
+    points_box = geometry.vehicle_to_box(example["points"], box_3d)
+    points_box, points_mask = sample_points(points_box, max_points, seed)
+    x = {key: example[key] for key in UNCHANGED_INPUT_KEYS}
+    x.update(points_box=points_box, points_mask=points_mask, id=example["id"],
+             num_points=tf.shape(example["points"])[0])
+    labelled_3d = tf.cast(example["keypoints_3d_visibility"] > 0, tf.float32)[:, None]
+    labelled_2d = tf.cast(example["keypoints_2d_visibility"] > 0, tf.float32)[:, None]
+    y = {
+        "keypoints_3d_box": geometry.vehicle_to_box(example["keypoints_3d"], box_3d)
+        * labelled_3d,
+        "keypoints_3d_visibility": example["keypoints_3d_visibility"],
+        "keypoints_2d": example["keypoints_2d"] * labelled_2d,
+        "keypoints_2d_visibility": example["keypoints_2d_visibility"],
+    }
+    return x, y
+
+
+def num_3d_per_batch(frac_3d, batch_size):
+    """round(frac_3d * batch_size), halves rounded up: the 3D-labelled examples of a batch."""
+    return int(math.floor(frac_3d * batch_size + 0.5))
+
+
+def build_dataset(root, split, config, batch_size, training, *, frac_3d=TrainConfig.frac_3d,
+                  augment=False, seed=None, bad_records=None, shuffle_buffer=1024):
+    """(x, y) batches of split `split` of the dataset folder `root` (module docstring).
+
+    Args:
+      root: dataset folder (DIR/{train,val,test}/*.tfrecord).
+      split: "train", "val" or "test".
+      config: a ModelConfig (or anything with max_points, crop_height_px, crop_width_px).
+      batch_size: B.
+      training: True for endless shuffled batches with the exact 3D ratio; False for one
+        ordered pass that keeps `id` and `num_points`.
+      frac_3d: share of 3D-labelled examples in each training batch (0 and 1 allowed).
+      augment: training only: flip, point jitter and colour jitter (augment.augment_example).
+      seed: None, or an int that makes shuffling, sampling and augmentation repeatable.
+      bad_records: a BadRecords that counts the skipped records (one is made if None; each
+        skip is logged either way).
+      shuffle_buffer: records held by each shuffle buffer.
+
+    Raises:
+      FileNotFoundError: no shards in root/split.
+      ValueError: batch_size < 1, frac_3d outside [0, 1], or augment without training.
+    """
+    if batch_size < 1:
+        raise ValueError(f"batch_size: expected >= 1, got {batch_size}")
+    if not 0.0 <= frac_3d <= 1.0:
+        raise ValueError(f"frac_3d: expected a fraction in [0, 1], got {frac_3d}")
+    if augment and not training:
+        raise ValueError("augment: augmentation is for training only (training=False)")
+    files = schema.split_files(root, split)
+    if not files:
+        raise FileNotFoundError(f"{root}/{split}: no *.tfrecord shards (expected "
+                                f"DIR/{split}/*.tfrecord, see docs/CONTRACTS.md)")
+    bad_records = BadRecords() if bad_records is None else bad_records
+    if not training:
+        return _evaluation_batches(files, config, batch_size, seed, bad_records)
+
+    num_3d = num_3d_per_batch(frac_3d, batch_size)
+    num_2d = batch_size - num_3d
+    streams = []
+    for has_3d, size in ((True, num_3d), (False, num_2d)):
+        if not size:
+            continue
+        kind = "3D-labelled" if has_3d else "2D-only"
+        missing = (f"{root}/{split} has no usable {kind} examples, but frac_3d={frac_3d} puts "
+                   f"{size} of them in every batch of {batch_size}")
+        stream_seed = None if seed is None else seed + int(has_3d)
+        # Both streams read every record; one of them reports the bad ones.
+        reporter = bad_records if not has_3d or not num_2d else None
+        streams.append(_training_stream(files, has_3d, size, config, augment, stream_seed,
+                                        shuffle_buffer, reporter, missing))
+    if len(streams) == 1:
+        batches = streams[0]
+    else:
+        order = _mixed_order(num_3d, batch_size)
+        batches = tf.data.Dataset.zip(tuple(streams)).map(
+            lambda batch_3d, batch_2d: tf.nest.map_structure(
+                lambda a, b: tf.gather(tf.concat([a, b], 0), order), batch_3d, batch_2d),
+            num_parallel_calls=tf.data.AUTOTUNE)
+    return batches.prefetch(tf.data.AUTOTUNE)
+
+
+def _mixed_order(num_3d, batch_size):
+    """Index into concat([3D batch, 2D batch]) for each slot; 3D at slots floor(i B / n3)."""
+    slots_3d = {i * batch_size // num_3d: i for i in range(num_3d)}
+    others = iter(range(num_3d, batch_size))
+    return [slots_3d[slot] if slot in slots_3d else next(others) for slot in range(batch_size)]
+
+
+def _training_stream(files, has_3d, size, config, augment, seed, shuffle_buffer, reporter,
+                     missing):
+    """Endless batches of `size` examples with (has_3d) or without 3D labels."""
+    records = _checked_records(files, shuffle_files=True, seed=seed, reporter=reporter)
+    records = records.filter(lambda path, index, serialized, is_3d: is_3d == has_3d)
+    records = records.map(lambda path, index, serialized, is_3d: serialized)
+    records = records.shuffle(shuffle_buffer, seed=seed, reshuffle_each_iteration=True)
+    # repeat() ends only when the stream is empty; then the next element raises.
+    records = records.repeat().concatenate(_raising(missing))
+    seeds = tf.data.Dataset.random(seed=seed).batch(2)
+
+    def decode(serialized, example_seed):
+        sample_seed, augment_seed = tf.unstack(
+            tf.random.experimental.stateless_split(example_seed, 2))
+        example = decode_example(serialized, config.crop_height_px, config.crop_width_px)
+        if augment:
+            example = augment_example(example, augment_seed)
+        x, y = to_model_inputs(example, config.max_points, sample_seed)
+        return {key: x[key] for key in x if key not in METADATA_KEYS}, y
+
+    examples = tf.data.Dataset.zip((records, seeds)).map(
+        decode, num_parallel_calls=tf.data.AUTOTUNE)
+    return examples.batch(size, drop_remainder=True)
+
+
+def _evaluation_batches(files, config, batch_size, seed, bad_records):
+    records = _checked_records(files, shuffle_files=False, seed=None, reporter=bad_records)
+
+    def decode(path, index, serialized, is_3d):
+        example = decode_example(serialized, config.crop_height_px, config.crop_width_px)
+        id_seed = tf.strings.to_hash_bucket_fast(example["id"], 2**62)
+        sample_seed = tf.stack([tf.constant(seed or 0, tf.int64), id_seed])
+        return to_model_inputs(example, config.max_points, sample_seed)
+
+    examples = records.map(decode, num_parallel_calls=tf.data.AUTOTUNE)
+    return examples.batch(batch_size).prefetch(tf.data.AUTOTUNE)
+
+
+def _raising(message):
+    """A dataset of serialized records whose first element raises InvalidArgumentError."""
+    def fail(_):
+        with tf.control_dependencies([tf.debugging.Assert(False, [message])]):
+            return tf.constant(b"")
+    return tf.data.Dataset.from_tensors(0).map(fail)
+
+
+def _read_shard(path):
+    """(path, index, serialized) for each record of one shard; a damaged shard ends early."""
+    records = tf.data.TFRecordDataset(path).ignore_errors(log_warning=True)
+    return records.enumerate().map(lambda index, serialized: (path, index, serialized))
+
+
+def _checked_records(files, shuffle_files, seed, reporter):
+    """(path, index, serialized, has_3d) of the records of files that parse.
+
+    Shards are read SHARDS_READ_AT_ONCE at a time, in parallel, a record from each in turn
+    (in file order unless shuffle_files). Records that do not parse are dropped, and counted
+    and logged by `reporter` (a BadRecords) unless it is None.
+    """
+    paths = tf.data.Dataset.from_tensor_slices(files)
+    if shuffle_files:
+        paths = paths.shuffle(len(files), seed=seed, reshuffle_each_iteration=True)
+    records = paths.interleave(_read_shard, cycle_length=min(len(files), SHARDS_READ_AT_ONCE),
+                               num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
+
+    def check(path, index, serialized):
+        parsed = tf.data.Dataset.from_tensors(serialized).map(_inspect).ignore_errors(
+            log_warning=False)
+        ok, has_3d = parsed.concatenate(
+            tf.data.Dataset.from_tensors((False, False))).take(1).get_single_element()
+        if reporter is not None:
+            ok = tf.cond(ok, lambda: ok, lambda: tf.reshape(tf.py_function(
+                lambda *args: _report(reporter, *args), [path, index, serialized], tf.bool),
+                []))
+        return path, index, serialized, ok, has_3d
+
+    checked = records.map(check, num_parallel_calls=tf.data.AUTOTUNE)
+    checked = checked.filter(lambda path, index, serialized, ok, has_3d: ok)
+    return checked.map(lambda path, index, serialized, ok, has_3d:
+                       (path, index, serialized, has_3d))
+
+
+def _inspect(serialized):
+    """(True, has_3d) for a record that parses and holds a JPEG; raises otherwise."""
+    features = schema.parse_example(serialized)
+    jpeg_shape = tf.io.extract_jpeg_shape(features["image/encoded"])
+    return (tf.reduce_all(jpeg_shape > 0),
+            tf.reduce_any(features["keypoints/3d_visibility"] > 0))
+
+
+def _report(reporter, path, index, serialized):
+    """The slow path for a bad record: logs it with the reason; returns False (not ok)."""
+    try:
+        ok, _ = _inspect(serialized)
+        reason = "empty JPEG" if not ok else "unknown error"
+    except tf.errors.OpError as error:
+        message = re.sub(r"\{\{function_node [^}]*\}\}", "", error.message).strip()
+        reason = message.splitlines()[0][:REASON_CHARS]
+    reporter.add(path.numpy().decode(), int(index.numpy()), reason)
+    return False

@@ -1,0 +1,359 @@
+"""Synthetic Waymo-like pedestrian examples: one example from (seed, index), and the dataset.
+
+An example is one pedestrian seen by one camera of the rig (`hum3dil_tf.rig`) in one frame:
+the person is placed in the chosen camera's view at a random distance from the TOP LiDAR,
+the scene is built around them, the LiDAR is ray cast, the 2D box and keypoints come from
+`hum3dil_tf.camera.project_points`, keypoint occlusion from depth tests, and the crop around
+the 2D box is rendered and stored as JPEG. Everything an example holds is drawn from a NumPy
+generator seeded by (seed, index) (and the person by (seed, subject)), so a dataset's bytes do
+not depend on how many workers write it.
+"""
+
+import dataclasses
+import math
+import multiprocessing
+import os
+
+import numpy as np
+import tqdm
+
+from hum3dil_tf import keypoints, rig as rig_lib
+from hum3dil_tf.data import schema
+from hum3dil_tf.data.synthetic import body, ego, labels, lidar, raycast, render, scene
+
+GENERATOR_VERSION = 1
+CAMERA_WEIGHTS = {"FRONT": 0.3, "FRONT_LEFT": 0.2, "FRONT_RIGHT": 0.2, "SIDE_LEFT": 0.15,
+                  "SIDE_RIGHT": 0.15}
+# The ego vehicle's footprint in its own frame (x min, x max, y half width; m), kept clear.
+_VEHICLE_KEEP_OUT = (-1.6, 4.5, 1.6)
+_BOX_PADDING_M = 0.03  # WOD boxes sit a little loose around the person
+_OCCLUSION_SLACK_M = 0.04
+_MIN_BOX_HEIGHT_PX = 10.0
+_PLACEMENT_TRIES = 100
+_SUPERSAMPLE_BELOW_PX = 96  # crops this small get 2 x 2 rays a pixel (distant pedestrians)
+
+
+@dataclasses.dataclass(frozen=True)
+class SyntheticConfig:
+    """How the synthetic dataset is drawn.
+
+    Distances (from the TOP LiDAR, m) follow min + (max - min) * Beta(distance_shape, b) with b
+    set so that the mean is mean_distance_m. box_margin_m enlarges the 3D box on every side
+    for the LiDAR crop. The crop is the 2D box grown by crop_margin of its size on each side;
+    the stored JPEG is the crop at native resolution, scaled down so that its long side is at
+    most max_crop_side_px (image/crop_box stays in full-image px).
+    """
+
+    val_frac: float = 0.1
+    test_frac: float = 0.1
+    train_mix: tuple = tuple(labels.WHKP_TRAIN_MIX[k] for k in labels.LABEL_KINDS)
+    eval_mix: tuple = tuple(labels.BOTH_MIX[k] for k in labels.LABEL_KINDS)
+    examples_per_subject: int = 8
+    examples_per_shard: int = 2048
+    min_distance_m: float = 2.0
+    max_distance_m: float = 45.0
+    mean_distance_m: float = 14.5
+    distance_shape: float = 1.6
+    max_speed_mps: float = 15.0
+    max_yaw_rate_rad_s: float = 0.3
+    box_margin_m: float = 0.15
+    crop_margin: float = 0.1
+    max_crop_side_px: int = 256
+    occluder_prob: float = 0.25
+    clutter_prob: float = 0.35
+    child_fraction: float = 0.08
+
+    def __post_init__(self):
+        if not self.min_distance_m < self.mean_distance_m < self.max_distance_m:
+            raise ValueError(
+                f"distances: expected min_distance_m < mean_distance_m < max_distance_m, got "
+                f"{self.min_distance_m}, {self.mean_distance_m}, {self.max_distance_m}")
+        if self.max_crop_side_px < 16:
+            raise ValueError(f"max_crop_side_px: expected >= 16, got {self.max_crop_side_px}")
+        for name in ("train_mix", "eval_mix"):
+            if len(getattr(self, name)) != len(labels.LABEL_KINDS):
+                raise ValueError(f"{name}: expected weights for {labels.LABEL_KINDS}, got "
+                                 f"{getattr(self, name)}")
+
+
+def calibration(rig, camera_name):
+    """The calibration dict of project_points for a rig camera (NumPy)."""
+    cam = rig["cameras"][camera_name]
+    return {"intrinsic": cam["intrinsic"], "extrinsic": cam["extrinsic"],
+            "width": float(cam["width"]), "height": float(cam["height"]),
+            "rolling_shutter_direction": int(cam["rolling_shutter_direction"])}
+
+
+class _Projector:
+    """hum3dil_tf.camera.project_points compiled once (float64 points [N, 3])."""
+
+    def __init__(self):
+        import tensorflow as tf
+
+        from hum3dil_tf import camera
+
+        def project(points, calib, meta):
+            return camera.project_points(points, calib, meta)
+
+        self._project = tf.function(project, reduce_retracing=True)
+
+    def __call__(self, points, calib, meta):
+        # Every value as a float64 array: Python scalars would retrace the function.
+        calib, meta = ({k: np.asarray(v, np.float64) for k, v in d.items()} for d in (calib, meta))
+        uv, depth, valid = self._project(np.asarray(points, np.float64), calib, meta)
+        return uv.numpy(), depth.numpy(), valid.numpy()
+
+
+_PROJECTOR = None
+
+
+def _projector():
+    global _PROJECTOR
+    if _PROJECTOR is None:
+        _PROJECTOR = _Projector()
+    return _PROJECTOR
+
+
+def _silhouette_points(solids, camera_centre):
+    """Points on the outline of each convex solid as seen from camera_centre [3]."""
+    out = []
+    for solid in solids:
+        centre, _ = solid.bounding_sphere()
+        view = centre - camera_centre
+        view /= np.linalg.norm(view)
+        left = np.cross([0.0, 0.0, 1.0], view)
+        left /= np.linalg.norm(left)
+        up = np.cross(view, left)
+        out.append(solid.support_points(np.stack([left, -left, up, -up])))
+    return np.concatenate(out)
+
+
+def _sample_position(rng, rig, camera_name, config):
+    """A ground position (x, y) in camera_name's view; its distance from the TOP LiDAR (m)."""
+    cam = rig["cameras"][camera_name]
+    axis = cam["extrinsic"][:3, 0]
+    camera_yaw = np.arctan2(axis[1], axis[0])
+    f_u, c_u, width = cam["intrinsic"][0], cam["intrinsic"][2], cam["width"]
+    half_fov = np.arctan(max(c_u, width - c_u) / f_u)
+    laser_xy = rig["lasers"]["TOP"]["extrinsic"][:2, 3]
+    span = config.max_distance_m - config.min_distance_m
+    mean = (config.mean_distance_m - config.min_distance_m) / span
+    b = config.distance_shape * (1 - mean) / mean
+    x_min, x_max, half_width = _VEHICLE_KEEP_OUT
+    while True:
+        distance = config.min_distance_m + span * rng.beta(config.distance_shape, b)
+        yaw = camera_yaw + rng.uniform(-1.05, 1.05) * half_fov
+        xy = laser_xy + distance * np.array([np.cos(yaw), np.sin(yaw)])
+        if not (x_min < xy[0] < x_max and abs(xy[1]) < half_width):
+            return xy, distance
+
+
+def _box_3d(posed, heading, position):
+    lo, hi = posed.extent()
+    size = hi - lo + 2 * _BOX_PADDING_M
+    c, s = np.cos(heading), np.sin(heading)
+    centre = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ ((lo + hi) / 2) + position
+    return np.array([*centre, size[0], size[1], size[2], heading])
+
+
+def _in_image(uv, valid, width, height):
+    return valid & (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) & (uv[:, 1] < height)
+
+
+def _occluded(depth_hit, depth_point, slack_m):
+    return depth_hit < depth_point - slack_m
+
+
+def _laser_visibility(the_scene, laser, points, depth_m):
+    """2 (visible) or 1 (occluded) for points [14, 3] seen from the TOP LiDAR."""
+    origin = laser["extrinsic"][:3, 3]
+    offset = points - origin
+    distance = np.linalg.norm(offset, axis=-1)
+    hit, _ = raycast.first_hit(the_scene.solids, np.broadcast_to(origin, offset.shape)[None],
+                                      (offset / distance[:, None])[None])
+    return np.where(_occluded(hit[0], distance, depth_m + _OCCLUSION_SLACK_M),
+                    keypoints.OCCLUDED, keypoints.VISIBLE)
+
+
+def make_example(spec, seed, config, rig=None):
+    """The schema values (NumPy, float64 poses and times) of example spec.index."""
+    rig = rig or rig_lib.load_rig()
+    rng = np.random.default_rng([seed, 0, spec.index])
+    subject = body.sample_subject(np.random.default_rng([seed, 1, spec.subject]),
+                                  config.child_fraction)
+    names = list(CAMERA_WEIGHTS)
+    camera_name = names[rng.choice(len(names), p=list(CAMERA_WEIGHTS.values()))]
+    calib = calibration(rig, camera_name)
+    width, height = calib["width"], calib["height"]
+    motion = ego.sample_ego(rng, config.max_speed_mps, config.max_yaw_rate_rad_s)
+    meta = ego.image_metadata(rig, camera_name, motion)
+    camera_centre = calib["extrinsic"][:3, 3]
+    project = _projector()
+    for _ in range(_PLACEMENT_TRIES):
+        pose = body.sample_pose(rng)
+        posed = body.build_body(subject, pose, scene.prop_material(rng))
+        xy, _ = _sample_position(rng, rig, camera_name, config)
+        heading = rng.uniform(-np.pi, np.pi)
+        position = np.array([xy[0], xy[1], rng.normal(0.0, 0.05)])
+        person = body.placed(posed, heading, position)
+        outline = np.concatenate([_silhouette_points(person.solids(), camera_centre),
+                                  person.camera_keypoints()])
+        uv, depth, valid = project(outline, calib, meta)
+        if not valid.any():
+            continue
+        full = np.concatenate([uv[valid].min(0), uv[valid].max(0)])
+        box_2d = np.clip(full, 0, [width, height, width, height])
+        area = np.prod(full[2:] - full[:2])
+        if (box_2d[3] - box_2d[1] >= _MIN_BOX_HEIGHT_PX
+                and np.prod(np.maximum(box_2d[2:] - box_2d[:2], 0)) >= 0.4 * area):
+            break
+    else:
+        raise RuntimeError(f"example {spec.index}: no placement in view of {camera_name} after "
+                           f"{_PLACEMENT_TRIES} tries; check the distance settings of {config}")
+    box_3d = _box_3d(posed, heading, position)
+    world = scene.sample_scene(rng, person, camera_centre, position[2], config.occluder_prob,
+                               config.clutter_prob)
+    laser = rig["lasers"]["TOP"]
+    points = lidar.scan(world.solids, laser, box_3d, rng, config.box_margin_m)
+
+    kp3d = person.laser_keypoints()
+    uv_kp, depth_kp, valid_kp = uv[-14:], depth[-14:], valid[-14:]
+    in_image = _in_image(uv_kp, valid_kp, width, height)
+    slack = np.array([person.depth_m[n] for n in keypoints.CAMERA_NAMES]) + _OCCLUSION_SLACK_M
+    hit_depth = render.first_hit_depth(world, uv_kp[:, 0], uv_kp[:, 1], calib, meta)
+    vis_2d = np.where(in_image, np.where(_occluded(hit_depth, depth_kp, slack),
+                                         keypoints.OCCLUDED, keypoints.VISIBLE),
+                      keypoints.NOT_LABELLED)
+    depth_3d = np.array([person.depth_m[n] for n in keypoints.LASER_NAMES])
+    vis_3d = _laser_visibility(world, laser, kp3d, depth_3d)
+
+    box_2d = np.concatenate([np.minimum(box_2d[:2], uv_kp[in_image].min(0, initial=np.inf)),
+                             np.maximum(box_2d[2:], uv_kp[in_image].max(0, initial=-np.inf))])
+    size = box_2d[2:] - box_2d[:2]
+    crop = np.concatenate([np.floor(box_2d[:2] - config.crop_margin * size - 2),
+                           np.ceil(box_2d[2:] + config.crop_margin * size + 2)])
+    crop = np.clip(crop, 0, [width, height, width, height])
+    crop_size = crop[2:] - crop[:2]
+    scale = min(1.0, config.max_crop_side_px / crop_size.max())
+    out_size = tuple(max(1, int(round(s * scale))) for s in crop_size)
+    supersample = 2 if max(out_size) <= _SUPERSAMPLE_BELOW_PX else 1
+    image = render.render_crop(world, calib, meta, crop, out_size, rng, supersample)
+    jpeg = render.encode_jpeg(image, rng.integers(75, 96))
+
+    offset = ego.sample_global_offset(rng)
+    meta_global = ego.to_global(meta, offset)
+    zeros = np.zeros(14, np.int64)
+    return {
+        "id": f"synthetic-{seed}/{spec.index:08d}/0/{camera_name}",
+        "subject_id": f"synthetic-{seed}/subject-{spec.subject:06d}",
+        "image/encoded": jpeg,
+        "image/crop_box": crop,
+        "camera/name": rig_lib.CAMERA_IDS[camera_name],
+        "camera/intrinsic": calib["intrinsic"],
+        "camera/extrinsic": calib["extrinsic"].reshape(-1),
+        "camera/width": int(width),
+        "camera/height": int(height),
+        "camera/rolling_shutter_direction": calib["rolling_shutter_direction"],
+        "camera/pose": meta_global["pose"].reshape(-1),
+        "camera/velocity": meta_global["velocity"],
+        "camera/timing": np.array([meta_global["pose_timestamp"], meta_global["shutter"],
+                                   meta_global["camera_trigger_time"],
+                                   meta_global["camera_readout_done_time"]]),
+        "frame/pose": meta_global["frame_pose"].reshape(-1),
+        "lidar/points": points.reshape(-1),
+        "box/3d": box_3d,
+        "box/2d": box_2d,
+        "keypoints/3d": kp3d.reshape(-1) if spec.has_3d else np.zeros(42),
+        "keypoints/3d_visibility": vis_3d if spec.has_3d else zeros,
+        "keypoints/2d": uv_kp.reshape(-1) if spec.has_2d else np.zeros(28),
+        "keypoints/2d_visibility": vis_2d if spec.has_2d else zeros,
+    }
+
+
+def _encode(job):
+    spec, seed, config = job
+    return schema.encode_example(make_example(spec, seed, config, _worker_rig()))
+
+
+_RIG = None
+
+
+def _worker_rig():
+    global _RIG
+    if _RIG is None:
+        _RIG = rig_lib.load_rig()
+    return _RIG
+
+
+def _init_worker():
+    """Per worker process: one TensorFlow thread (the workers are the parallelism)."""
+    import tensorflow as tf
+
+    tf.config.threading.set_intra_op_parallelism_threads(1)
+    tf.config.threading.set_inter_op_parallelism_threads(1)
+
+
+def generate_dataset(out_dir, num_examples, seed, workers=2, config=None, progress=True):
+    """Writes out_dir/{train,val,test}/*.tfrecord and out_dir/dataset.json; returns the info
+    written to dataset.json. Deterministic for a seed whatever the number of workers."""
+    config = config or SyntheticConfig()
+    if workers < 1:
+        raise ValueError(f"workers: expected >= 1, got {workers}")
+    mix = dict(zip(labels.LABEL_KINDS, config.train_mix))
+    eval_mix = dict(zip(labels.LABEL_KINDS, config.eval_mix))
+    specs = labels.plan(num_examples, seed, config.val_frac, config.test_frac,
+                        config.examples_per_subject, mix, eval_mix)
+    counts = labels.counts(specs)
+    writers = _ShardWriters(out_dir, counts, config.examples_per_shard)
+    jobs = [(spec, seed, config) for spec in specs]
+    bar = tqdm.tqdm(total=len(jobs), desc="synthetic examples", unit="ex", disable=not progress)
+    try:
+        if workers == 1:
+            results = map(_encode, jobs)
+            for spec, serialized in zip(specs, results):
+                writers.write(spec.split, serialized)
+                bar.update()
+        else:
+            context = multiprocessing.get_context("spawn")
+            with context.Pool(workers, initializer=_init_worker) as pool:
+                for spec, serialized in zip(specs, pool.imap(_encode, jobs, chunksize=4)):
+                    writers.write(spec.split, serialized)
+                    bar.update()
+    finally:
+        bar.close()
+        writers.close()
+    info = {"source": "synthetic", "generator_version": GENERATOR_VERSION, "seed": seed,
+            "counts": counts, "config": dataclasses.asdict(config)}
+    schema.write_dataset_info(out_dir, info)
+    return info
+
+
+class _ShardWriters:
+    """TFRecord shards of each split, filled in example order."""
+
+    def __init__(self, root, counts, per_shard):
+        import tensorflow as tf
+
+        self._tf = tf
+        self._root, self._per_shard = root, per_shard
+        self._num_shards = {s: math.ceil(c["examples"] / per_shard) for s, c in counts.items()}
+        self._written = {s: 0 for s in counts}
+        self._open = {}
+        for split in schema.SPLITS:
+            os.makedirs(os.path.join(root, split), exist_ok=True)
+
+    def write(self, split, serialized):
+        shard, offset = divmod(self._written[split], self._per_shard)
+        if offset == 0:
+            if split in self._open:
+                self._open.pop(split).close()
+            path = schema.shard_path(os.path.join(self._root, split), split, shard,
+                                     self._num_shards[split])
+            self._open[split] = self._tf.io.TFRecordWriter(path)
+        self._open[split].write(serialized)
+        self._written[split] += 1
+
+    def close(self):
+        for writer in self._open.values():
+            writer.close()
+        self._open.clear()

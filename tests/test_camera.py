@@ -1,0 +1,416 @@
+"""hum3dil_tf.camera and layers.camera_projection against an independent NumPy reference.
+
+The reference re-states Waymo's camera_model.cc one point at a time in float64: world (global)
+coordinates, Waymo's own rotation/velocity terms and its reduced Newton Jacobian, iterated to
+convergence. The TF version works in the frame's vehicle frame with relative transforms and an
+exact Jacobian, so agreement checks the equations, not a shared code path.
+"""
+
+import keras
+import numpy as np
+import pytest
+import tensorflow as tf
+
+from hum3dil_tf import camera, rig
+from hum3dil_tf.layers.camera_projection import CameraProjection
+
+
+def _skew(v):
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+class WaymoReference:
+    """Waymo's camera model for one camera, per point, NumPy float64."""
+
+    def __init__(self, calibration, metadata=None):
+        self.intrinsic = np.asarray(calibration["intrinsic"], np.float64)
+        self.extrinsic = np.asarray(calibration["extrinsic"], np.float64).reshape(4, 4)
+        self.width, self.height = float(calibration["width"]), float(calibration["height"])
+        self.direction = int(calibration["rolling_shutter_direction"])
+        self.metadata = metadata
+        if metadata is None or self.direction == 5:
+            self.metadata = None
+            return
+        pose = np.asarray(metadata["pose"], np.float64).reshape(4, 4)
+        self.frame_pose = np.asarray(metadata["frame_pose"], np.float64).reshape(4, 4)
+        self.n_tfm_cam0 = pose @ self.extrinsic
+        shutter, trigger = metadata["shutter"], metadata["camera_trigger_time"]
+        readout = metadata["camera_readout_done_time"] - trigger - shutter
+        c_u, c_v = self.intrinsic[2:4]
+        base = trigger + 0.5 * shutter
+        t_principal = {1: base + readout / self.height * c_v,
+                       3: base + readout / self.height * (self.height - c_v),
+                       2: base + readout / self.width * c_u,
+                       4: base + readout / self.width * (self.width - c_u)}[self.direction]
+        self.t_pose_offset = metadata["pose_timestamp"] - t_principal
+        self.horizontal = self.direction in (2, 4)
+        if self.horizontal:
+            first = self.image_to_direction(0.0, 0.5 * self.height)[0]
+            end = self.image_to_direction(self.width, 0.5 * self.height)[0]
+        else:
+            first = self.image_to_direction(0.5 * self.width, 0.0)[1]
+            end = self.image_to_direction(0.5 * self.width, self.height)[1]
+        sign = -1.0 if self.direction in (3, 4) else 1.0
+        self.readout_factor = sign * readout / (end - first)
+        velocity = np.asarray(metadata["velocity"], np.float64)
+        n_omega = pose[:3, :3] @ velocity[3:]
+        self.skew_omega = _skew(self.extrinsic[:3, :3].T @ velocity[3:])
+        n_pos_cam0 = pose[:3, :3] @ self.extrinsic[:3, 3]
+        self.n_vel_cam0 = velocity[:3] + _skew(n_omega) @ n_pos_cam0
+        self.cam0_dcm_n = self.n_tfm_cam0[:3, :3].T
+        self.skew_omega_dcm = -self.skew_omega @ self.cam0_dcm_n
+
+    def image_to_direction(self, u_px, v_px):
+        f_u, f_v, c_u, c_v, k1, k2, p1, p2, k3 = self.intrinsic
+        u_nd, v_nd = (u_px - c_u) / f_u, (v_px - c_v) / f_v
+        u, v = u_nd, v_nd
+        for _ in range(20):
+            r2 = u * u + v * v
+            rd = 1.0 + k1 * r2 + k2 * r2 ** 2 + k3 * r2 ** 3
+            u_new = (u_nd - 2 * p1 * u * v - p2 * (r2 + 2 * u * u)) / rd
+            v_new = (v_nd - 2 * p2 * u * v - p1 * (r2 + 2 * v * v)) / rd
+            done = (u_new - u) ** 2 + (v_new - v) ** 2 < 1e-12 / (f_u ** 2 + f_v ** 2)
+            u, v = u_new, v_new
+            if done:
+                break
+        return u, v
+
+    def camera_to_image(self, p):
+        """(u_px, v_px, depth, ok) of a camera-frame point."""
+        if p[0] <= 0:
+            return -1.0, -1.0, p[0], False
+        u, v = -p[1] / p[0], -p[2] / p[0]
+        f_u, f_v, c_u, c_v, k1, k2, p1, p2, k3 = self.intrinsic
+        r2 = u * u + v * v
+        rd = 1.0 + k1 * r2 + k2 * r2 ** 2 + k3 * r2 ** 3
+        if rd < 0.8 or rd > 1.2:
+            radius = np.hypot(self.width, self.height)
+            return u / np.sqrt(r2) * radius + c_u, v / np.sqrt(r2) * radius + c_v, p[0], False
+        u_nd = u * rd + 2 * p1 * u * v + p2 * (r2 + 2 * u * u)
+        v_nd = v * rd + p1 * (r2 + 2 * v * v) + 2 * p2 * u * v
+        return u_nd * f_u + c_u, v_nd * f_v + c_v, p[0], True
+
+    def _camera_point(self, n_p, t):
+        cam_dcm_n = self.cam0_dcm_n + t * self.skew_omega_dcm
+        return cam_dcm_n @ (n_p - (self.n_tfm_cam0[:3, 3] + t * self.n_vel_cam0)), cam_dcm_n
+
+    def project(self, p_vehicle):
+        """(u_px, v_px, depth, ok) of one point of the frame's vehicle frame."""
+        if self.metadata is None:
+            return self.camera_to_image((np.linalg.inv(self.extrinsic) @ [*p_vehicle, 1.0])[:3])
+        n_p = (self.frame_pose @ [*p_vehicle, 1.0])[:3]
+        t = 0.0
+        for _ in range(50):
+            p, cam_dcm_n = self._camera_point(n_p, t)
+            if p[0] <= 0:
+                return -1.0, -1.0, p[0], False
+            u, v = -p[1] / p[0], -p[2] / p[0]
+            residual = t - (u if self.horizontal else v) * self.readout_factor + self.t_pose_offset
+            if abs(residual) < 1e-13:
+                break
+            j = cam_dcm_n @ (-self.n_vel_cam0) - self.skew_omega @ p
+            combined = (self.readout_factor / p[0] * (u * j[0] - j[1]) if self.horizontal
+                        else self.readout_factor / p[0] * (v * j[0] - j[2]))
+            t -= residual / (1.0 - combined)
+        return self.camera_to_image(self._camera_point(n_p, t)[0])
+
+    def project_all(self, points):
+        uvdo = np.array([self.project(p) for p in np.asarray(points, np.float64)])
+        return uvdo[:, :2], uvdo[:, 2], uvdo[:, 3].astype(bool)
+
+
+# --- fixtures ------------------------------------------------------------------------------
+
+RIG = rig.load_rig()
+
+
+def _calibration(name="FRONT", direction=None):
+    cam = RIG["cameras"][name]
+    out = {key: np.asarray(cam[key]) for key in camera.CALIBRATION_KEYS}
+    if direction is not None:
+        out["rolling_shutter_direction"] = np.asarray(direction)
+    return out
+
+
+def _rig_metadata(name="FRONT"):
+    meta = {key: np.asarray(value) for key, value in
+            RIG["cameras"][name]["example_image_metadata"].items()}
+    meta["frame_pose"] = RIG["frame_pose"]
+    return meta
+
+
+def _moving_metadata(name="FRONT"):
+    """Raw float64 rig metadata with 10 m/s forward, 0.1 rad/s yaw, and a frame 20 ms earlier."""
+    meta = _rig_metadata(name)
+    forward = meta["pose"][:3, 0]
+    meta["velocity"] = np.concatenate([10.0 * forward, [0.01, -0.02, 0.1]])
+    meta["frame_pose"] = meta["pose"].copy()
+    meta["frame_pose"][:3, 3] -= 0.2 * forward
+    return meta
+
+
+def _recentred_float32(meta):
+    """As the example schema stores it: global origin at the frame's vehicle, times relative
+    to pose_timestamp, everything float32."""
+    meta = {key: np.array(value, np.float64) for key, value in meta.items()}
+    origin = meta["frame_pose"][:3, 3].copy()
+    for key in ("pose", "frame_pose"):
+        meta[key][:3, 3] -= origin
+    t0 = float(meta["pose_timestamp"])
+    for key in ("pose_timestamp", "camera_trigger_time", "camera_readout_done_time"):
+        meta[key] = meta[key] - t0
+    return {key: value.astype(np.float32) for key, value in meta.items()}
+
+
+def _points_in_front(name="FRONT", n=24, seed=0, dtype=np.float32):
+    """n points 5-40 m in front of the camera, within its field of view, vehicle frame."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(5.0, 40.0, n)
+    p_cam = np.stack([x, x * rng.uniform(-0.45, 0.45, n), x * rng.uniform(-0.3, 0.3, n)], -1)
+    extrinsic = RIG["cameras"][name]["extrinsic"]
+    return (p_cam @ extrinsic[:3, :3].T + extrinsic[:3, 3]).astype(dtype)
+
+
+def _camera_to_vehicle(p_cam, name="FRONT"):
+    extrinsic = RIG["cameras"][name]["extrinsic"]
+    return np.asarray(p_cam, np.float64) @ extrinsic[:3, :3].T + extrinsic[:3, 3]
+
+
+def _project(points, calibration, metadata=None):
+    return [t.numpy() for t in camera.project_points(points, calibration, metadata)]
+
+
+def _assert_matches_reference(points, calibration, metadata, reference_metadata, atol_px):
+    uv, depth, valid = _project(points, calibration, metadata)
+    ref_uv, ref_depth, ref_valid = WaymoReference(calibration, reference_metadata).project_all(
+        points)
+    np.testing.assert_array_equal(valid, ref_valid)
+    np.testing.assert_allclose(uv, ref_uv, atol=atol_px, rtol=0)
+    np.testing.assert_allclose(depth, ref_depth, atol=atol_px * 1e-2, rtol=1e-6)
+    return uv
+
+
+# --- tests -----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("dtype, atol_px", [(np.float32, 2e-3), (np.float64, 1e-8)])
+def test_global_shutter_with_distortion_matches_reference(dtype, atol_px):
+    points = _points_in_front(dtype=dtype)
+    uv = _assert_matches_reference(points, _calibration(), None, None, atol_px)
+    assert uv.dtype == dtype
+    # The lens model is not a pinhole here: distortion moves off-axis points by pixels.
+    pinhole = _calibration()
+    pinhole["intrinsic"] = np.concatenate([pinhole["intrinsic"][:4], np.zeros(5)])
+    assert np.max(np.abs(uv - _project(points, pinhole)[0])) > 5.0
+
+
+def test_point_on_the_optical_axis_lands_on_the_principal_point():
+    calibration = _calibration()
+    points = _camera_to_vehicle([[3.0, 0.0, 0.0], [25.0, 0.0, 0.0]])
+    uv, depth, valid = _project(points, calibration)
+    np.testing.assert_allclose(uv, np.tile(calibration["intrinsic"][2:4], (2, 1)), atol=1e-3)
+    np.testing.assert_allclose(depth, [3.0, 25.0], rtol=1e-6)
+    assert valid.all()
+    # Left in the camera (+y) is left in the image (smaller u); up (+z) is smaller v.
+    uv_left_up = _project(_camera_to_vehicle([[10.0, 1.0, 1.0]]), calibration)[0][0]
+    assert np.all(uv_left_up < calibration["intrinsic"][2:4])
+
+
+@pytest.mark.parametrize("direction", [1, 2, 3, 4])
+def test_rolling_shutter_of_a_moving_camera_matches_reference(direction):
+    calibration = _calibration(direction=direction)
+    metadata = _moving_metadata()
+    points = _points_in_front()
+    uv = _assert_matches_reference(points, calibration, metadata, metadata, 5e-3)
+    uv_recentred = _assert_matches_reference(
+        points, calibration, _recentred_float32(metadata), metadata, 5e-3)
+    np.testing.assert_allclose(uv_recentred, uv, atol=5e-3)
+    # Motion during the readout matters at this speed, so the test can tell.
+    assert np.max(np.abs(uv - _project(points, calibration)[0])) > 3.0
+
+
+def test_rolling_shutter_float64_converges_in_four_newton_steps():
+    calibration, metadata = _calibration(direction=3), _moving_metadata()
+    # Times relative to pose_timestamp: the reference, like Waymo's code, adds absolute UNIX
+    # times (float64 steps of 2e-7 s), which alone moves points by ~1e-4 px.
+    t0 = float(metadata["pose_timestamp"])
+    for key in ("pose_timestamp", "camera_trigger_time", "camera_readout_done_time"):
+        metadata[key] = metadata[key] - t0
+    _assert_matches_reference(_points_in_front(dtype=np.float64), calibration, metadata,
+                              metadata, 1e-7)
+
+
+def test_real_rig_metadata_matches_reference():
+    for name in ("FRONT", "SIDE_LEFT"):
+        _assert_matches_reference(_points_in_front(name), _calibration(name), _rig_metadata(name),
+                                  _rig_metadata(name), 5e-3)
+
+
+def test_static_camera_and_global_shutter_equal_extrinsic_alone():
+    points = _points_in_front()
+    global_uv = _project(points, _calibration())[0]
+    static = _moving_metadata()
+    static["velocity"] = np.zeros(6)
+    static["frame_pose"] = static["pose"]
+    np.testing.assert_allclose(_project(points, _calibration(), static)[0], global_uv, atol=2e-3)
+    moving_but_global = _project(points, _calibration(direction=5), _moving_metadata())[0]
+    np.testing.assert_allclose(moving_but_global, global_uv, atol=1e-6)
+
+
+def _uv_sum_gradients(points, calibration, metadata):
+    points = tf.constant(points)
+    with tf.GradientTape(persistent=True) as tape:
+        tape.watch(points)
+        uv, depth, _ = camera.project_points(points, calibration, metadata)
+        sums = [tf.reduce_sum(uv[..., 0]), tf.reduce_sum(uv[..., 1]), tf.reduce_sum(depth)]
+    return [tape.gradient(s, points).numpy() for s in sums]
+
+
+@pytest.mark.parametrize("rolling", [False, True])
+def test_gradients_match_central_finite_differences(rolling):
+    calibration = _calibration(direction=4)
+    metadata = _moving_metadata() if rolling else None
+    points = _points_in_front(n=6, dtype=np.float64)
+    grads = _uv_sum_gradients(points, calibration, metadata)  # [du, dv, ddepth], each [N, 3]
+    h = 1e-4
+    for k in range(3):  # each output depends on its own point only: perturb all at once
+        step = np.zeros(3)
+        step[k] = h
+        plus = _project(points + step, calibration, metadata)
+        minus = _project(points - step, calibration, metadata)
+        numeric = [(plus[0][:, 0] - minus[0][:, 0]) / (2 * h),
+                   (plus[0][:, 1] - minus[0][:, 1]) / (2 * h), (plus[1] - minus[1]) / (2 * h)]
+        for analytic, fd in zip(grads, numeric):
+            np.testing.assert_allclose(analytic[:, k], fd, rtol=1e-6, atol=1e-6)
+    grads32 = _uv_sum_gradients(points.astype(np.float32), calibration, metadata)
+    for g32, g64 in zip(grads32, grads):
+        np.testing.assert_allclose(g32, g64, rtol=2e-3, atol=1e-3)
+
+
+@pytest.mark.parametrize("metadata", [None, _moving_metadata()], ids=["global", "rolling"])
+def test_points_behind_or_far_off_axis_are_invalid_but_finite(metadata):
+    calibration = _calibration()
+    p_cam = [[-5.0, 1.0, 0.0], [0.0, 0.0, 0.0], [-1e-9, 2.0, -1.0], [1e-30, 3.0, 1.0],
+             [1.0, 30.0, 0.0], [0.5, -0.5, 40.0], [10.0, 0.0, 0.0]]
+    points = _camera_to_vehicle(p_cam).astype(np.float32)
+    uv, depth, valid = _project(points, calibration, metadata)
+    np.testing.assert_array_equal(valid, [False] * 6 + [True])
+    assert np.all(np.isfinite(uv)) and np.all(np.isfinite(depth))
+    ref_uv, _, ref_valid = WaymoReference(calibration, metadata).project_all(points)
+    np.testing.assert_array_equal(valid, ref_valid)
+    # Behind the camera: Waymo's (-1, -1); radial factor out of bounds: pushed out of the image
+    # (with a rolling shutter these points also fail the time equation, and Waymo's uv differs).
+    np.testing.assert_array_equal(uv[0], [-1.0, -1.0])
+    if metadata is None:
+        np.testing.assert_allclose(uv[4:6], ref_uv[4:6], rtol=1e-4)
+    assert np.all((uv[4:6, 0] < 0) | (uv[4:6, 0] > 1920) | (uv[4:6, 1] < 0) | (uv[4:6, 1] > 1280))
+    for grad in _uv_sum_gradients(points, calibration, metadata):
+        assert np.all(np.isfinite(grad))
+
+
+def _stack(dicts):
+    return {key: np.stack([np.asarray(d[key]) for d in dicts]) for key in dicts[0]}
+
+
+def test_batched_equals_unbatched_and_input_kinds_agree():
+    names = ("FRONT", "FRONT_LEFT", "SIDE_LEFT")
+    calibrations = [_calibration(name) for name in names]
+    calibrations[2]["rolling_shutter_direction"] = np.asarray(5)  # a global shutter in the mix
+    metadatas = [_recentred_float32(_moving_metadata(name)) for name in names]
+    points = np.stack([_points_in_front(name, n=8, seed=i) for i, name in enumerate(names)])
+    batched = _project(points, _stack(calibrations), _stack(metadatas))
+    for i in range(len(names)):
+        single = _project(points[i], calibrations[i], metadatas[i])
+        for b, s in zip(batched, single):
+            np.testing.assert_allclose(b[i], s, atol=1e-4)
+    # Shared calibration and metadata (no leading dims) with batched points.
+    shared = _project(points[:2], calibrations[0], metadatas[0])
+    for i in range(2):
+        np.testing.assert_allclose(shared[0][i], _project(points[i], calibrations[0],
+                                                          metadatas[0])[0], atol=1e-4)
+    # Tensors, flat [16] matrices and Python numbers give the same as NumPy arrays.
+    as_tensors = {key: tf.constant(value) for key, value in calibrations[0].items()}
+    as_tensors["extrinsic"] = tf.reshape(as_tensors["extrinsic"], [16])
+    as_tensors["width"] = int(calibrations[0]["width"])
+    meta_tensors = {key: tf.constant(value) for key, value in metadatas[0].items()}
+    meta_tensors["pose"] = tf.reshape(meta_tensors["pose"], [16])
+    other = _project(tf.constant(points[0]), as_tensors, meta_tensors)
+    for a, b in zip(other, _project(points[0], calibrations[0], metadatas[0])):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_works_in_a_graph_with_unknown_batch_size():
+    calibration, metadata = _calibration(), _recentred_float32(_moving_metadata())
+    points = _points_in_front(n=5)
+
+    @tf.function(input_signature=[tf.TensorSpec([None, None, 3], tf.float32)])
+    def project(batch):
+        return camera.project_points(batch, calibration, metadata)
+
+    uv = project(tf.constant(points[None]))[0].numpy()
+    np.testing.assert_allclose(uv[0], _project(points, calibration, metadata)[0], atol=1e-4)
+
+
+def _with(d, key, value):
+    d = dict(d)
+    if value is None:
+        del d[key]
+    else:
+        d[key] = value
+    return d
+
+
+_NAN_9 = np.full(9, np.nan)
+
+
+@pytest.mark.parametrize("points, calibration, metadata, error, name", [
+    (np.zeros((4, 2)), {}, None, ValueError, "points_vehicle"),
+    (np.zeros(3), {}, None, ValueError, "points_vehicle"),
+    (None, ("intrinsic", np.zeros(8)), None, ValueError, "calibration['intrinsic']"),
+    (None, ("extrinsic", np.eye(4)[:3]), None, ValueError, "calibration['extrinsic']"),
+    (None, ("width", None), None, ValueError, "width"),
+    (None, ("intrinsic", _NAN_9), None, tf.errors.InvalidArgumentError,
+     "calibration['intrinsic']"),
+    (None, ("rolling_shutter_direction", np.asarray(0)), None, tf.errors.InvalidArgumentError,
+     "calibration['rolling_shutter_direction']"),
+    (None, ("height", np.asarray(0.0)), None, tf.errors.InvalidArgumentError,
+     "calibration['height']"),
+    (None, ("intrinsic", np.zeros((2, 9))), None, ValueError, "calibration['intrinsic']"),
+    (None, {}, ("frame_pose", None), ValueError, "frame_pose"),
+    (None, {}, ("velocity", np.zeros(5)), ValueError, "image_metadata['velocity']"),
+    (None, {}, ("velocity", np.array([0, 0, 0, np.nan, 0, 0])),
+     tf.errors.InvalidArgumentError, "image_metadata['velocity']"),
+    (None, {}, ("pose", np.zeros((3, 3))), ValueError, "image_metadata['pose']"),
+])
+def test_bad_inputs_raise_errors_naming_the_input(points, calibration, metadata, error, name):
+    points = _points_in_front(n=3)[None].repeat(3, 0) if points is None else points
+    good_calibration = _calibration()
+    calibration = _with(good_calibration, *calibration) if calibration else good_calibration
+    if metadata:
+        metadata = _with(_moving_metadata(), *metadata)
+    with pytest.raises(error, match=name.replace("[", r"\[").replace("]", r"\]")):
+        camera.project_points(points, calibration, metadata)
+
+
+def test_camera_projection_layer():
+    layer = CameraProjection()
+    calibration, metadata = _calibration(), _recentred_float32(_moving_metadata())
+    points = _points_in_front(n=5)[None]
+    batch_cal = {key: value[None] for key, value in calibration.items()}
+    batch_meta = {key: value[None] for key, value in metadata.items()}
+    expected = _project(points, batch_cal, batch_meta)
+    for got, want in zip(layer(points, batch_cal, batch_meta), expected):
+        np.testing.assert_array_equal(got.numpy(), want)
+    # No autocast: float64 points project in float64.
+    assert layer(points.astype(np.float64), batch_cal, None)[0].dtype == tf.float64
+    assert not layer.weights
+    restored = keras.saving.deserialize_keras_object(keras.saving.serialize_keras_object(layer))
+    assert isinstance(restored, CameraProjection)
+    assert restored.get_config() == layer.get_config()
+    # Symbolic use in a functional model.
+    inputs = {key: keras.Input(value.shape[1:], dtype=str(value.dtype), name=key)
+              for key, value in {"points": points, **batch_cal, **batch_meta}.items()}
+    cal_in = {key: inputs[key] for key in camera.CALIBRATION_KEYS}
+    meta_in = {key: inputs[key] for key in camera.IMAGE_METADATA_KEYS}
+    model = keras.Model(inputs, CameraProjection()(inputs["points"], cal_in, meta_in))
+    outputs = model({"points": points, **batch_cal, **batch_meta})
+    np.testing.assert_allclose(outputs[0].numpy(), expected[0], atol=1e-4)

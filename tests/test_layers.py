@@ -1,0 +1,146 @@
+"""The HUM3DIL layers on tiny inputs: behaviour, shapes, weight counts, config round trips."""
+
+import numpy as np
+import pytest
+import tensorflow as tf
+
+from hum3dil_tf.layers import (DepthMap, JointHead, PixelSampling, PointTokens,
+                               RandomFourierFeatures, TransformerEncoder,
+                               TransformerEncoderLayer, UNet)
+
+RNG = np.random.default_rng(0)
+
+
+def _floats(*shape):
+    return tf.constant(RNG.normal(size=shape), tf.float32)
+
+
+def test_depth_map_keeps_the_nearest_point_and_ignores_the_rest():
+    uv_px = tf.constant([[[1.5, 0.2], [1.9, 0.9], [3.0, 2.5], [-0.1, 1.0], [4.0, 1.0],
+                          [0.5, 0.5], [0.5, 2.5]]], tf.float32)
+    depth_m = tf.constant([[12.0, 11.0, 9.0, 5.0, 5.0, 7.0, -3.0]])
+    mask = tf.constant([[1.0, 1.0, 1.0, 1.0, 1.0, 0.0, 1.0]])
+    image = DepthMap(height_px=3, width_px=4)(uv_px, depth_m, mask).numpy()
+    expected = np.zeros([1, 3, 4, 1], np.float32)
+    expected[0, 0, 1, 0] = 11.0  # two points in pixel (0, 1): the nearer one wins
+    expected[0, 2, 3, 0] = 9.0
+    # Outside the crop (u < 0, u >= W), masked out and negative depth: not drawn.
+    np.testing.assert_array_equal(image, expected)
+
+
+def test_depth_map_keeps_examples_apart():
+    uv_px = tf.constant([[[0.5, 0.5]], [[1.5, 1.5]]], tf.float32)
+    image = DepthMap(2, 2)(uv_px, tf.constant([[3.0], [4.0]]), tf.ones([2, 1])).numpy()
+    assert image[0, 0, 0, 0] == 3.0 and image[1, 1, 1, 0] == 4.0
+    assert np.count_nonzero(image) == 2
+
+
+def test_pixel_sampling_is_bilinear_between_pixel_centres():
+    features = _floats(2, 4, 5, 3)
+    uv_px = tf.constant([[[0.5, 0.5], [2.5, 1.5], [3.0, 1.5]],
+                         [[4.5, 3.5], [1.0, 1.0], [0.1, 0.1]]], tf.float32)
+    sampled = PixelSampling()(features, uv_px, tf.ones([2, 3])).numpy()
+    f = features.numpy()
+    np.testing.assert_allclose(sampled[0, 0], f[0, 0, 0], atol=1e-6)  # a pixel centre
+    np.testing.assert_allclose(sampled[0, 1], f[0, 1, 2], atol=1e-6)
+    np.testing.assert_allclose(sampled[0, 2], (f[0, 1, 2] + f[0, 1, 3]) / 2, atol=1e-6)
+    np.testing.assert_allclose(sampled[1, 0], f[1, 3, 4], atol=1e-6)
+    np.testing.assert_allclose(sampled[1, 1], f[1, :2, :2].mean(axis=(0, 1)), atol=1e-6)
+    np.testing.assert_allclose(sampled[1, 2], f[1, 0, 0], atol=1e-6)  # border extended
+
+
+def test_pixel_sampling_gives_zeros_outside_or_masked_and_has_gradients():
+    features = _floats(1, 4, 4, 2)
+    uv_px = tf.Variable([[[-0.5, 1.0], [1.0, 4.5], [1.2, 1.7], [1.2, 2.9]]])
+    mask = tf.constant([[1.0, 1.0, 0.0, 1.0]])
+    with tf.GradientTape() as tape:
+        sampled = PixelSampling()(features, uv_px, mask)
+        total = tf.reduce_sum(sampled)
+    np.testing.assert_array_equal(sampled.numpy()[0, :3], 0.0)
+    assert np.all(sampled.numpy()[0, 3] != 0)
+    gradient = tape.gradient(total, uv_px).numpy()
+    assert np.all(gradient[0, :3] == 0) and np.all(gradient[0, 3] != 0)
+
+
+def test_random_fourier_features_are_fixed_seeded_and_on_the_unit_circle():
+    points = _floats(2, 5, 3)
+    layer = RandomFourierFeatures(output_dim=8, sigma=10.0, seed=3)
+    features = layer(points).numpy()
+    assert features.shape == (2, 5, 8)
+    np.testing.assert_allclose(features[..., :4] ** 2 + features[..., 4:] ** 2, 1.0, atol=1e-5)
+    assert not layer.trainable_weights and layer.non_trainable_weights[0].shape == (3, 4)
+    same = RandomFourierFeatures(8, 10.0, seed=3)(points).numpy()
+    other = RandomFourierFeatures(8, 10.0, seed=4)(points).numpy()
+    np.testing.assert_array_equal(features, same)
+    assert not np.allclose(features, other)
+    phase = 2 * np.pi * points.numpy() @ layer.frequencies.numpy()
+    np.testing.assert_allclose(features[..., :4], np.cos(phase), atol=1e-4)
+    with pytest.raises(ValueError, match="output_dim"):
+        RandomFourierFeatures(7)
+
+
+def test_unet_output_shape_and_paper_parameter_count():
+    unet = UNet(filters=(4, 8, 16), output_dim=5)
+    assert unet(_floats(2, 16, 8, 4)).shape == (2, 16, 8, 5)
+    paper = UNet(filters=(32, 64, 128, 256), output_dim=32)
+    paper.build((1, 128, 64, 4))
+    assert abs(paper.count_params() / 2_095_392 - 1) < 0.05
+    with pytest.raises(ValueError, match="divisible by 4"):
+        UNet(filters=(4, 8, 16)).build((1, 18, 8, 4))
+
+
+def test_point_tokens_hold_camera_features_and_position():
+    intrinsic = tf.constant([[2000.0, 2000.0, 960.0, 640.0, 0.1, 0.2, 0.3, 0.4, 0.5]])
+    image_size_px = tf.constant([[1920.0, 1280.0]])
+    pixel_features, points = _floats(1, 3, 4), _floats(1, 3, 3)
+    mask = tf.constant([[1.0, 1.0, 0.0]])
+    raw = PointTokens(use_rff=False)(intrinsic, image_size_px, pixel_features, points, mask)
+    raw = raw.numpy()
+    assert raw.shape == (1, 3, 9 + 4 + 3)
+    np.testing.assert_allclose(raw[0, 0, :9], [2.0, 2.0, 0.5, 0.5, 0.1, 0.2, 0.3, 0.4, 0.5],
+                               rtol=1e-6)
+    np.testing.assert_allclose(raw[0, :2, 9:13], pixel_features.numpy()[0, :2])
+    np.testing.assert_allclose(raw[0, :2, 13:], points.numpy()[0, :2])
+    np.testing.assert_array_equal(raw[0, 2], 0.0)  # padding
+    rff = PointTokens(fourier_dim=6)(intrinsic, image_size_px, pixel_features, points, mask)
+    assert rff.shape == (1, 3, 9 + 4 + 6)
+
+
+def _encoder(**kwargs):
+    return TransformerEncoder(**{**dict(embed_dim=8, num_joints=14, num_layers=2, num_heads=2,
+                                        mlp_dim=16), **kwargs})
+
+
+def test_transformer_encoder_ignores_padding_tokens():
+    encoder = _encoder()
+    tokens, points = _floats(2, 6, 5), _floats(2, 6, 3)
+    mask = tf.constant([[1.0] * 4 + [0.0] * 2, [1.0] * 6])
+    joints = encoder(tokens, points, mask).numpy()
+    assert joints.shape == (2, 14, 8)
+    changed = tf.concat([tokens[:, :4], 100 * _floats(2, 2, 5)], axis=1)
+    joints_changed = encoder(changed, points, mask).numpy()
+    np.testing.assert_allclose(joints_changed[0], joints[0], atol=1e-5)
+    assert not np.allclose(joints_changed[1], joints[1])
+    # With no real point the joint tokens attend to themselves only: finite outputs.
+    assert np.all(np.isfinite(encoder(tokens, points, tf.zeros([2, 6])).numpy()))
+
+
+def test_transformer_and_head_parameter_counts_match_the_paper():
+    encoder = _encoder(embed_dim=256, num_layers=4, num_heads=8, mlp_dim=1024)
+    encoder.build((1, 1024, 105))
+    assert abs(encoder.count_params() / 3_229_696 - 1) < 0.05
+    head = JointHead()
+    assert head(_floats(1, 14, 256)).shape == (1, 14, 3)
+    assert head.count_params() == 256 * 3 + 3
+
+
+@pytest.mark.parametrize("layer", [
+    DepthMap(height_px=8, width_px=4), PixelSampling(), JointHead(),
+    RandomFourierFeatures(output_dim=6, sigma=2.0, seed=1),
+    PointTokens(fourier_dim=6, fourier_sigma=2.0, use_rff=False, seed=1),
+    TransformerEncoderLayer(embed_dim=8, num_heads=2, mlp_dim=16, dropout=0.1),
+    TransformerEncoder(embed_dim=8, num_joints=14, num_layers=1, num_heads=2, mlp_dim=16),
+    UNet(filters=(4, 8), output_dim=3)], ids=lambda layer: type(layer).__name__)
+def test_config_round_trip(layer):
+    config = layer.get_config()
+    assert type(layer).from_config(config).get_config() == config

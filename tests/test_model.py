@@ -1,0 +1,202 @@
+"""The HUM3DIL model on tiny configs: shapes, ablations, save/load, padding, training."""
+
+import dataclasses
+import json
+
+import keras
+import numpy as np
+import pytest
+import tensorflow as tf
+
+from hum3dil_tf import summary
+from hum3dil_tf.camera import project_points
+from hum3dil_tf.config import get_preset
+from hum3dil_tf.geometry import box_to_vehicle
+from hum3dil_tf.model import HUM3DIL, build_model, dummy_inputs
+from hum3dil_tf.rig import load_rig
+
+TINY = dataclasses.replace(
+    get_preset("small"), crop_height_px=32, crop_width_px=16, max_points=64,
+    unet_filters=(4, 8, 16), feature_dim=8, fourier_dim=16, embed_dim=16, num_layers=1,
+    num_heads=2, mlp_dim=32)
+BOX_SIZE_M = np.array([0.6, 0.6, 1.8])
+
+
+def _front_camera(batch_size):
+    """The rig's FRONT camera and its image metadata, re-centred as the schema does."""
+    rig = load_rig()
+    camera = rig["cameras"]["FRONT"]
+    meta = camera["example_image_metadata"]
+    origin = rig["frame_pose"][:3, 3]
+    pose, frame_pose = meta["pose"].copy(), rig["frame_pose"].copy()
+    pose[:3, 3] -= origin
+    frame_pose[:3, 3] -= origin
+    t0 = meta["pose_timestamp"]
+    values = {
+        "intrinsic": camera["intrinsic"], "extrinsic": camera["extrinsic"],
+        "width": camera["width"], "height": camera["height"],
+        "rolling_shutter_direction": camera["rolling_shutter_direction"],
+        "pose": pose, "velocity": meta["velocity"], "pose_timestamp": 0.0,
+        "shutter": meta["shutter"], "camera_trigger_time": meta["camera_trigger_time"] - t0,
+        "camera_readout_done_time": meta["camera_readout_done_time"] - t0,
+        "frame_pose": frame_pose}
+    return {key: tf.constant(np.broadcast_to(value, (batch_size, *np.shape(value))),
+                             tf.int32 if key == "rolling_shutter_direction" else tf.float32)
+            for key, value in values.items()}
+
+
+def pedestrian_batch(config, num_points, batch_size=2, seed=0):
+    """(inputs, labels): pedestrians about 10 m in front of the FRONT camera, num_points real
+    points each (padded to config.max_points), random images, labels from random joints."""
+    rng = np.random.default_rng(seed)
+    camera = _front_camera(batch_size)
+    box_3d = np.zeros([batch_size, 7])
+    box_3d[:, 0] = 11.5 + rng.uniform(-1, 1, batch_size)
+    box_3d[:, 1] = rng.uniform(-1, 1, batch_size)
+    box_3d[:, 2] = 0.9
+    box_3d[:, 3:6] = BOX_SIZE_M
+    box_3d[:, 6] = rng.uniform(-np.pi, np.pi, batch_size)
+    box_3d = tf.constant(box_3d, tf.float32)
+    points = np.zeros([batch_size, config.max_points, 3])
+    points[:, :num_points] = rng.uniform(-0.5, 0.5, [batch_size, num_points, 3]) * BOX_SIZE_M
+    mask = np.zeros([batch_size, config.max_points])
+    mask[:, :num_points] = 1
+    corners = np.stack(np.meshgrid(*[[-0.5, 0.5]] * 3), -1).reshape(8, 3) * BOX_SIZE_M
+    calibration = {k: camera[k] for k in ("intrinsic", "extrinsic", "width", "height",
+                                          "rolling_shutter_direction")}
+    corners_px, _, _ = project_points(box_to_vehicle(
+        tf.constant(np.broadcast_to(corners, [batch_size, 8, 3]), tf.float32), box_3d),
+        calibration)
+    crop_box = tf.concat([tf.reduce_min(corners_px, 1) - 10, tf.reduce_max(corners_px, 1) + 10],
+                         axis=-1)
+    inputs = dict(camera, crop_box=crop_box, box_3d=box_3d,
+                  points_box=tf.constant(points, tf.float32),
+                  points_mask=tf.constant(mask, tf.float32),
+                  image=tf.constant(rng.uniform(size=[batch_size, config.crop_height_px,
+                                                     config.crop_width_px, 3]), tf.float32))
+    joints_box = tf.constant(rng.uniform(-0.5, 0.5, [batch_size, 14, 3]) * BOX_SIZE_M,
+                             tf.float32)
+    metadata = {k: v for k, v in camera.items() if k not in calibration}
+    joints_px, _, _ = project_points(box_to_vehicle(joints_box, box_3d), calibration, metadata)
+    labels = {"keypoints_3d_box": joints_box, "keypoints_2d": joints_px,
+              "keypoints_3d_visibility": tf.fill([batch_size, 14], 2),
+              "keypoints_2d_visibility": tf.fill([batch_size, 14], 2)}
+    return inputs, labels
+
+
+def test_pedestrian_points_project_into_the_crop():
+    inputs, _ = pedestrian_batch(TINY, 40)
+    model = HUM3DIL(TINY)
+    vehicle = box_to_vehicle(inputs["points_box"], inputs["box_3d"])
+    calibration = {k: inputs[k] for k in ("intrinsic", "extrinsic", "width", "height",
+                                          "rolling_shutter_direction")}
+    uv_px, _, valid = model.camera_projection(vehicle, calibration)
+    crop_px = model._crop_pixels(uv_px, inputs["crop_box"]).numpy()[:, :40]
+    assert np.all(valid.numpy()[:, :40])
+    assert np.all((crop_px >= 0) & (crop_px <= [TINY.crop_width_px, TINY.crop_height_px]))
+
+
+@pytest.mark.parametrize("changes", [
+    {}, {"use_rgb": False}, {"use_depth": False}, {"use_rff": False},
+    {"backbone": "pointnet"}, {"backbone": "pointnet++"}], ids=str)
+def test_output_shapes_of_each_ablation(changes):
+    config = dataclasses.replace(TINY, **changes)
+    inputs, _ = pedestrian_batch(config, 40)
+    outputs = HUM3DIL(config)(inputs)
+    assert outputs["keypoints_3d_box"].shape == (2, 14, 3)
+    assert outputs["keypoints_3d"].shape == (2, 14, 3)
+    assert outputs["keypoints_2d"].shape == (2, 14, 2)
+    assert outputs["keypoints_2d_valid"].dtype == tf.bool
+    for value in outputs.values():
+        assert np.all(np.isfinite(tf.cast(value, tf.float32).numpy()))
+    np.testing.assert_allclose(
+        outputs["keypoints_3d"].numpy(),
+        box_to_vehicle(outputs["keypoints_3d_box"], inputs["box_3d"]).numpy(), atol=1e-5)
+
+
+def test_bad_configs_and_inputs_raise_clear_errors():
+    with pytest.raises(ValueError, match="use_rgb and use_depth"):
+        HUM3DIL(dataclasses.replace(TINY, use_rgb=False, use_depth=False))
+    with pytest.raises(ValueError, match="crop_width_px"):
+        HUM3DIL(dataclasses.replace(TINY, crop_width_px=18))
+    model = build_model(TINY)
+    inputs = dummy_inputs(TINY, 1)
+    with pytest.raises(ValueError, match="missing keys.*box_3d"):
+        model({k: v for k, v in inputs.items() if k != "box_3d"})
+    with pytest.raises(ValueError, match=r"image: expected shape \[B, 32, 16, 3\]"):
+        model(dict(inputs, image=tf.zeros([1, 16, 16, 3])))
+    with pytest.raises(tf.errors.InvalidArgumentError, match="crop_box"):
+        model(dict(inputs, crop_box=tf.constant([[10.0, 10.0, 10.0, 50.0]])))
+
+
+def test_paper_preset_parameter_count_is_within_5_percent():
+    counts = summary.component_params(build_model(get_preset("paper")))
+    assert abs(counts["total"] / summary.PAPER_PARAMS["total"] - 1) < 0.05
+    assert counts["head"] == summary.PAPER_PARAMS["head"]
+    assert counts["total"] == sum(v for k, v in counts.items() if k != "total")
+
+
+def test_summary_json(capsys):
+    summary.main(["--preset", "small", "--json"])
+    report = json.loads(capsys.readouterr().out)
+    assert set(report["components"]) == {"unet", "point_tokens", "transformer", "head"}
+    assert report["total_params"] == sum(report["components"].values()) > 0
+
+
+def test_keras_save_load_round_trip(tmp_path):
+    model = build_model(TINY, lambda_2d=0.5)
+    inputs, _ = pedestrian_batch(TINY, 40)
+    path = tmp_path / "model.keras"
+    model.save(path)
+    loaded = keras.models.load_model(path)
+    assert loaded.config == TINY and loaded.lambda_2d == 0.5
+    expected, got = model(inputs), loaded(inputs)
+    for key in expected:
+        np.testing.assert_array_equal(got[key].numpy(), expected[key].numpy())
+
+
+def test_padding_does_not_change_the_joints():
+    config_512 = dataclasses.replace(TINY, max_points=512)
+    config_1024 = dataclasses.replace(TINY, max_points=1024)
+    model_512, model_1024 = build_model(config_512), build_model(config_1024)
+    model_1024.set_weights(model_512.get_weights())
+    inputs_512, _ = pedestrian_batch(config_512, 300)
+    inputs_1024, _ = pedestrian_batch(config_1024, 300)
+    np.testing.assert_array_equal(inputs_512["points_box"].numpy(),
+                                  inputs_1024["points_box"].numpy()[:, :512])
+    joints_512 = model_512(inputs_512)["keypoints_3d_box"].numpy()
+    joints_1024 = model_1024(inputs_1024)["keypoints_3d_box"].numpy()
+    np.testing.assert_allclose(joints_1024, joints_512, atol=1e-5)
+
+
+def test_every_trainable_weight_gets_a_gradient():
+    model = build_model(TINY)
+    inputs, labels = pedestrian_batch(TINY, 40)
+    with tf.GradientTape() as tape:
+        terms, _, _ = model._loss_terms(model(inputs, training=True), labels)
+    gradients = tape.gradient(terms["loss"], model.trainable_variables)
+    for variable, gradient in zip(model.trainable_variables, gradients):
+        assert gradient is not None, variable.path
+        largest = np.abs(gradient.numpy()).max()
+        if variable.path.endswith("attention/key/bias"):
+            # Softmax ignores a shift shared by all keys, and q . b_key is one: the key bias
+            # has no gradient but rounding noise.
+            assert largest < 1e-6, variable.path
+        else:
+            assert largest > 1e-6, variable.path
+
+
+def test_training_lowers_the_loss_and_test_step_reports_mpjpe():
+    model = build_model(TINY)
+    model.compile(optimizer=keras.optimizers.Adam(3e-3))
+    inputs, labels = pedestrian_batch(TINY, 40, batch_size=4)
+    history = model.fit(inputs, labels, batch_size=4, epochs=20, verbose=0).history
+    assert set(history) == {"loss", "loss_3d", "loss_2d", "mpjpe_3d_cm"}
+    assert history["loss"][-1] < 0.7 * history["loss"][0]
+    model.reset_metrics()
+    results = model.test_step((inputs, labels))
+    outputs = model(inputs)
+    errors_m = np.linalg.norm(outputs["keypoints_3d_box"].numpy()
+                              - labels["keypoints_3d_box"].numpy(), axis=-1)
+    np.testing.assert_allclose(results["mpjpe_3d_cm"].numpy(), 100 * errors_m.mean(), rtol=1e-4)
+    np.testing.assert_allclose(results["loss_3d"].numpy(), errors_m.mean(), rtol=1e-4)

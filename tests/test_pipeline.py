@@ -1,0 +1,344 @@
+"""The tf.data input pipeline and point sampling, on tiny TFRecords written here."""
+
+import logging
+import math
+
+import numpy as np
+import pytest
+import tensorflow as tf
+
+from hum3dil_tf import camera, rig
+from hum3dil_tf.config import ModelConfig
+from hum3dil_tf.data import pipeline, schema
+from hum3dil_tf.data.points import sample_points
+
+CONFIG = ModelConfig(crop_height_px=16, crop_width_px=8, max_points=16)
+
+
+def make_values(rng, example_id, num_points, has_3d=True, has_2d=True):
+    """Schema values of a pedestrian a few metres in front of the FRONT camera."""
+    front = rig.load_rig()["cameras"]["FRONT"]
+    meta = front["example_image_metadata"]
+    extrinsic = front["extrinsic"]
+    centre = extrinsic[:3, 3] + rng.uniform(4.0, 8.0) * extrinsic[:3, 0]
+    centre = centre + [0.0, rng.uniform(-1.0, 1.0), 0.9 - centre[2]]
+    heading = rng.uniform(-math.pi, math.pi)
+    box_3d = np.array([*centre, 0.8, 0.6, 1.8, heading])
+    rotation = np.array([[math.cos(heading), -math.sin(heading), 0],
+                         [math.sin(heading), math.cos(heading), 0], [0, 0, 1]])
+    half_size = np.array([0.4, 0.3, 0.9])
+    points = rng.uniform(-half_size, half_size, (num_points, 3)) @ rotation.T + centre
+    joints = rng.uniform(-half_size, half_size, (14, 3)) @ rotation.T + centre
+    calibration = {key: front[key] for key in camera.CALIBRATION_KEYS}
+    uv_px, _, _ = camera.project_points(joints, calibration)
+    uv_px = uv_px.numpy()
+    crop_box = np.concatenate([uv_px.min(0) - 5, uv_px.max(0) + 5])
+    image = rng.integers(0, 256, (int(rng.integers(10, 30)), int(rng.integers(6, 20)), 3))
+    visibility_3d = rng.integers(1, 3, 14) if has_3d else np.zeros(14, int)
+    visibility_2d = rng.integers(1, 3, 14) if has_2d else np.zeros(14, int)
+    if has_3d:
+        visibility_3d[0] = 0  # one unlabelled joint
+    return {
+        "id": example_id, "subject_id": "subject", "camera/name": 1,
+        "image/encoded": tf.io.encode_jpeg(tf.constant(image, tf.uint8)).numpy(),
+        "image/crop_box": crop_box,
+        "camera/intrinsic": front["intrinsic"], "camera/extrinsic": extrinsic,
+        "camera/width": front["width"], "camera/height": front["height"],
+        "camera/rolling_shutter_direction": front["rolling_shutter_direction"],
+        "camera/pose": meta["pose"], "camera/velocity": meta["velocity"],
+        "camera/timing": [meta["pose_timestamp"], meta["shutter"], meta["camera_trigger_time"],
+                          meta["camera_readout_done_time"]],
+        "frame/pose": rig.load_rig()["frame_pose"],
+        "lidar/points": points, "box/3d": box_3d, "box/2d": crop_box,
+        "keypoints/3d": joints, "keypoints/3d_visibility": visibility_3d,
+        "keypoints/2d": uv_px, "keypoints/2d_visibility": visibility_2d,
+    }
+
+
+def write_split(root, split, shards):
+    """Writes shards (lists of serialized records) as root/split/*.tfrecord; returns paths."""
+    (root / split).mkdir(parents=True, exist_ok=True)
+    paths = []
+    for index, records in enumerate(shards):
+        path = schema.shard_path(str(root / split), split, index, len(shards))
+        with tf.io.TFRecordWriter(path) as writer:
+            for record in records:
+                writer.write(record)
+        paths.append(path)
+    return paths
+
+
+def make_split(root, split, num_3d, num_2d, num_shards=2, seed=0, points=(0, 5, 40)):
+    """num_3d 3D-labelled then num_2d 2D-only examples, dealt to shards in turn; returns the
+    values of each shard in file order."""
+    rng = np.random.default_rng(seed)
+    values = [make_values(rng, f"{split}-{i}", points[i % len(points)], has_3d=i < num_3d)
+              for i in range(num_3d + num_2d)]
+    shards = [values[i::num_shards] for i in range(num_shards)]
+    write_split(root, split, [[schema.encode_example(v) for v in shard] for shard in shards])
+    return shards
+
+
+@pytest.fixture(scope="module")
+def mixed_root(tmp_path_factory):
+    """6 3D-labelled and 10 2D-only training examples, 7 test examples."""
+    root = tmp_path_factory.mktemp("mixed")
+    make_split(root, "train", num_3d=6, num_2d=10)
+    shards = make_split(root, "test", num_3d=3, num_2d=4, seed=1)
+    return root, shards
+
+
+def first_batches(dataset, count):
+    return list(dataset.take(count).as_numpy_iterator())
+
+
+def has_3d_labels(y):
+    return (y["keypoints_3d_visibility"] > 0).any(axis=1)
+
+
+# ---------------------------------------------------------------------------------------
+# sample_points
+
+@pytest.mark.parametrize("num_points", [0, 5, 16, 40])
+def test_sample_points_trims_or_pads_with_a_mask(num_points):
+    points = np.random.default_rng(0).normal(size=(num_points, 3)).astype(np.float32)
+    sampled, mask = sample_points(points, 16, seed=[1, 2])
+    sampled, mask = sampled.numpy(), mask.numpy()
+    kept = min(num_points, 16)
+    assert sampled.shape == (16, 3) and mask.shape == (16,)
+    np.testing.assert_array_equal(mask, [1.0] * kept + [0.0] * (16 - kept))
+    np.testing.assert_array_equal(sampled[kept:], 0.0)
+    # The real rows are distinct rows of the input.
+    rows = {tuple(row) for row in points}
+    assert all(tuple(row) in rows for row in sampled[:kept])
+    assert len({tuple(row) for row in sampled[:kept]}) == kept
+
+
+def test_sample_points_is_deterministic_when_seeded():
+    points = np.random.default_rng(0).normal(size=(40, 3)).astype(np.float32)
+    a, _ = sample_points(points, 16, seed=[3, 4])
+    b, _ = sample_points(points, 16, seed=[3, 4])
+    c, _ = sample_points(points, 16, seed=[3, 5])
+    d, _ = sample_points(points, 16, seed=7)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    np.testing.assert_array_equal(d, sample_points(points, 16, seed=7)[0])
+    unseeded, mask = sample_points(points, 16)
+    assert unseeded.shape == (16, 3) and mask.numpy().sum() == 16
+
+
+def test_sample_points_works_in_a_graph_with_unknown_count():
+    sample = tf.function(lambda p: sample_points(p, 8, seed=[0, 1]),
+                         input_signature=[tf.TensorSpec([None, 3], tf.float32)])
+    sampled, mask = sample(tf.zeros([0, 3]))
+    assert sampled.shape == (8, 3) and mask.numpy().sum() == 0
+
+
+def test_sample_points_rejects_bad_input():
+    with pytest.raises(ValueError, match=r"points: expected shape \[N, 3\]"):
+        sample_points(np.zeros((4, 2)), 8)
+    with pytest.raises(ValueError, match="max_points"):
+        sample_points(np.zeros((4, 3)), 0)
+
+
+# ---------------------------------------------------------------------------------------
+# decoding and the contract
+
+def test_training_batches_follow_the_contract(mixed_root):
+    root, _ = mixed_root
+    x, y = first_batches(pipeline.build_dataset(root, "train", CONFIG, 4, True, seed=0), 1)[0]
+    float_shapes = {
+        "image": (4, 16, 8, 3), "crop_box": (4, 4), "points_box": (4, 16, 3),
+        "points_mask": (4, 16), "box_3d": (4, 7), "intrinsic": (4, 9), "extrinsic": (4, 4, 4),
+        "width": (4,), "height": (4,), "pose": (4, 4, 4), "velocity": (4, 6),
+        "pose_timestamp": (4,), "shutter": (4,), "camera_trigger_time": (4,),
+        "camera_readout_done_time": (4,), "frame_pose": (4, 4, 4)}
+    assert set(x) == set(float_shapes) | {"rolling_shutter_direction"}
+    for key, shape in float_shapes.items():
+        assert x[key].dtype == np.float32 and x[key].shape == shape, key
+    assert x["rolling_shutter_direction"].dtype == np.int32
+    assert x["rolling_shutter_direction"].shape == (4,)
+    assert 0.0 <= x["image"].min() and x["image"].max() <= 1.0
+    assert {key: (v.dtype, v.shape) for key, v in y.items()} == {
+        "keypoints_3d_box": (np.float32, (4, 14, 3)),
+        "keypoints_3d_visibility": (np.int32, (4, 14)),
+        "keypoints_2d": (np.float32, (4, 14, 2)),
+        "keypoints_2d_visibility": (np.int32, (4, 14))}
+
+
+def to_box(points, box_3d):
+    """NumPy reference: R(heading)^T (p - centre)."""
+    c, s = math.cos(box_3d[6]), math.sin(box_3d[6])
+    rotation = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    return (np.asarray(points) - box_3d[:3]) @ rotation
+
+
+def test_evaluation_examples_match_their_records(mixed_root):
+    root, shards = mixed_root
+    config = ModelConfig(crop_height_px=16, crop_width_px=8, max_points=64)
+    x, y = first_batches(pipeline.build_dataset(root, "test", config, 16, False), 1)[0]
+    by_id = {v["id"]: v for shard in shards for v in shard}
+    for i, example_id in enumerate(x["id"]):
+        values = by_id[example_id.decode()]
+        box_3d = values["box/3d"]
+        count = len(values["lidar/points"])
+        assert x["num_points"][i] == count
+        np.testing.assert_array_equal(x["points_mask"][i], [1] * count + [0] * (64 - count))
+        np.testing.assert_array_equal(x["points_box"][i, count:], 0.0)
+        expected = to_box(values["lidar/points"], box_3d)
+        got = x["points_box"][i, :count]
+        np.testing.assert_allclose(got[np.lexsort(got.T)], expected[np.lexsort(expected.T)],
+                                   atol=1e-4)
+        labelled = values["keypoints/3d_visibility"] > 0
+        np.testing.assert_allclose(y["keypoints_3d_box"][i][labelled],
+                                   to_box(values["keypoints/3d"], box_3d)[labelled], atol=1e-4)
+        np.testing.assert_array_equal(y["keypoints_3d_box"][i][~labelled], 0.0)
+        np.testing.assert_array_equal(y["keypoints_3d_visibility"][i],
+                                      values["keypoints/3d_visibility"])
+        np.testing.assert_allclose(y["keypoints_2d"][i], values["keypoints/2d"], rtol=1e-6)
+        np.testing.assert_allclose(x["extrinsic"][i], values["camera/extrinsic"], atol=1e-6)
+        np.testing.assert_allclose(x["box_3d"][i], box_3d, rtol=1e-6)
+        timing = np.asarray(values["camera/timing"])
+        np.testing.assert_allclose(
+            [x[k][i] for k in ("pose_timestamp", "shutter", "camera_trigger_time",
+                               "camera_readout_done_time")],
+            [0.0, timing[1], timing[2] - timing[0], timing[3] - timing[0]], atol=1e-6)
+        assert x["width"][i] == values["camera/width"]
+        assert x["rolling_shutter_direction"][i] == values["camera/rolling_shutter_direction"]
+
+
+def test_evaluation_order_is_stable_and_complete(mixed_root):
+    root, shards = mixed_root
+    written = [v["id"].encode() for shard in shards for v in shard]  # file order
+
+    def one_pass():
+        batches = list(pipeline.build_dataset(root, "test", CONFIG, 3, False, seed=5)
+                       .as_numpy_iterator())
+        return batches, [i for x, _ in batches for i in x["id"]]
+
+    batches, ids = one_pass()
+    again, ids_again = one_pass()
+    assert sorted(ids) == sorted(written) and len(ids) == 7
+    assert ids == ids_again
+    # Shards are read a record from each in turn.
+    assert ids[:2] == [shards[0][0]["id"].encode(), shards[1][0]["id"].encode()]
+    assert [len(x["id"]) for x, _ in batches] == [3, 3, 1]
+    for (x, _), (x_again, _) in zip(batches, again):
+        np.testing.assert_array_equal(x["points_box"], x_again["points_box"])
+
+
+# ---------------------------------------------------------------------------------------
+# the exact 2D:3D ratio
+
+@pytest.mark.parametrize("frac_3d", [0.0, 0.375, 1.0])
+def test_every_batch_holds_the_exact_3d_share(mixed_root, frac_3d):
+    root, _ = mixed_root
+    dataset = pipeline.build_dataset(root, "train", CONFIG, 8, True, frac_3d=frac_3d, seed=1)
+    expected = round(frac_3d * 8)
+    seen = set()
+    for x, y in dataset.take(50).as_numpy_iterator():
+        labelled = has_3d_labels(y)
+        assert labelled.sum() == expected
+        if 0 < expected < 8:  # evenly spaced slots
+            np.testing.assert_array_equal(np.flatnonzero(labelled),
+                                          np.arange(expected) * 8 // expected)
+        seen.update(map(tuple, x["box_3d"].round(4)))
+    assert len(seen) == {0: 10, 8: 6}.get(expected, 16)  # both streams repeat
+
+
+def test_num_3d_per_batch_rounds_halves_up():
+    assert pipeline.num_3d_per_batch(0.25, 16) == 4
+    assert pipeline.num_3d_per_batch(0.5, 3) == 2
+    assert pipeline.num_3d_per_batch(0.1, 16) == 2
+    assert pipeline.num_3d_per_batch(0.0, 16) == 0
+
+
+def test_a_needed_stream_that_is_empty_raises(tmp_path):
+    make_split(tmp_path, "train", num_3d=0, num_2d=4, num_shards=1)
+    with pytest.raises(tf.errors.InvalidArgumentError, match="no usable 3D-labelled"):
+        first_batches(pipeline.build_dataset(tmp_path, "train", CONFIG, 4, True), 1)
+    (x, y), = first_batches(pipeline.build_dataset(tmp_path, "train", CONFIG, 4, True,
+                                                   frac_3d=0.0), 1)
+    assert not has_3d_labels(y).any()
+
+
+def test_same_seed_gives_the_same_batches(mixed_root):
+    root, _ = mixed_root
+
+    def batches(seed):
+        return first_batches(pipeline.build_dataset(root, "train", CONFIG, 4, True,
+                                                    augment=True, seed=seed), 2)
+
+    a, b, c = batches(3), batches(3), batches(4)
+    for (xa, ya), (xb, yb) in zip(a, b):
+        for key in xa:
+            np.testing.assert_array_equal(xa[key], xb[key])
+        for key in ya:
+            np.testing.assert_array_equal(ya[key], yb[key])
+    assert any(not np.array_equal(xa["points_box"], xc["points_box"])
+               for (xa, _), (xc, _) in zip(a, c))
+
+
+# ---------------------------------------------------------------------------------------
+# bad data
+
+def corrupt_records(rng):
+    """Garbage bytes and a record whose keypoints/3d has 41 values instead of 42."""
+    example = tf.train.Example.FromString(schema.encode_example(make_values(rng, "bad", 3)))
+    del example.features.feature["keypoints/3d"].float_list.value[-1]
+    return [b"\x00garbage\xff" * 5, example.SerializeToString()]
+
+
+def test_bad_records_are_skipped_counted_and_reported(tmp_path, caplog):
+    rng = np.random.default_rng(2)
+    good = [make_values(rng, f"good-{i}", 5, has_3d=i % 2 == 0) for i in range(4)]
+    garbage, wrong_size = corrupt_records(rng)
+    encoded = [schema.encode_example(v) for v in good]
+    bad_path, clean_path = write_split(
+        tmp_path, "test", [[encoded[0], garbage, encoded[1], wrong_size], encoded[2:]])
+    bad_records = pipeline.BadRecords()
+    with caplog.at_level(logging.WARNING, logger="hum3dil_tf.data.pipeline"):
+        batches = list(pipeline.build_dataset(tmp_path, "test", CONFIG, 8, False,
+                                              bad_records=bad_records).as_numpy_iterator())
+    assert sorted(i for x, _ in batches for i in x["id"]) == [b"good-0", b"good-1",
+                                                              b"good-2", b"good-3"]
+    assert bad_records.count == 2
+    messages = [r.getMessage() for r in caplog.records]
+    assert any(f"record 1 of {bad_path}" in m for m in messages)
+    assert any(f"record 3 of {bad_path}" in m and "keypoints/3d" in m for m in messages)
+    assert not any(clean_path in m for m in messages)
+    assert bad_path in bad_records.summary() and "skipped 2 records" in bad_records.summary()
+    bad_records.reset()
+    assert bad_records.count == 0 and bad_records.summary() == ""
+
+    # Training skips them too and keeps going, counting each pass over the 2D-only stream.
+    (tmp_path / "train").symlink_to(tmp_path / "test")
+    batches = first_batches(pipeline.build_dataset(tmp_path, "train", CONFIG, 4, True,
+                                                   frac_3d=0.5, seed=0,
+                                                   bad_records=bad_records), 6)
+    assert all(has_3d_labels(y).sum() == 2 for _, y in batches)
+    assert bad_records.count >= 2
+
+
+def test_a_damaged_shard_ends_early_without_stopping(tmp_path):
+    rng = np.random.default_rng(3)
+    encoded = [schema.encode_example(make_values(rng, f"e-{i}", 4)) for i in range(4)]
+    damaged, _ = write_split(tmp_path, "val", [encoded[:3], encoded[3:]])
+    data = open(damaged, "rb").read()
+    with open(damaged, "wb") as f:  # cut inside the third record
+        f.write(data[:len(data) - len(encoded[2]) // 2])
+    batches = list(pipeline.build_dataset(tmp_path, "val", CONFIG, 8, False)
+                   .as_numpy_iterator())
+    assert sorted(i for x, _ in batches for i in x["id"]) == [b"e-0", b"e-1", b"e-3"]
+
+
+def test_bad_arguments_get_clear_errors(tmp_path, mixed_root):
+    root, _ = mixed_root
+    with pytest.raises(FileNotFoundError, match="val: no .*tfrecord shards"):
+        pipeline.build_dataset(tmp_path, "val", CONFIG, 4, True)
+    with pytest.raises(ValueError, match="batch_size"):
+        pipeline.build_dataset(root, "train", CONFIG, 0, True)
+    with pytest.raises(ValueError, match="frac_3d"):
+        pipeline.build_dataset(root, "train", CONFIG, 4, True, frac_3d=1.5)
+    with pytest.raises(ValueError, match="augment"):
+        pipeline.build_dataset(root, "test", CONFIG, 4, False, augment=True)
