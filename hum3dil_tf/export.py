@@ -31,6 +31,7 @@ import tempfile
 
 import keras
 import numpy as np
+import onnx
 import onnxruntime
 import tensorflow as tf
 import tf2onnx
@@ -233,17 +234,20 @@ ONNX_HANDLERS = {"Erfc": (_erfc_handler, []), "SelectV2": (_select_handler, [])}
 
 
 def save_onnx(saved_model_dir, onnx_path, opset=ONNX_OPSET):
-    """Converts the SavedModel's serving function with tf2onnx into onnx_path, atomically."""
-    serving_function = getattr(tf.saved_model.load(saved_model_dir), serve.SIGNATURE_NAME)
-    temporary = f"{onnx_path}.tmp"
+    """Converts the SavedModel's serving function with tf2onnx into onnx_path, atomically.
+    Raises ValueError naming the ops when tf2onnx leaves some unconverted."""
+    loaded = tf.saved_model.load(saved_model_dir)  # kept alive: it owns the variables
+    model_proto, _ = tf2onnx.convert.from_function(
+        getattr(loaded, serve.SIGNATURE_NAME), input_signature=[serve.INPUT_SPECS],
+        opset=opset, custom_op_handlers=ONNX_HANDLERS)
     try:
-        tf2onnx.convert.from_function(serving_function, input_signature=[serve.INPUT_SPECS],
-                                      opset=opset, custom_op_handlers=ONNX_HANDLERS,
-                                      output_path=temporary)
-        os.replace(temporary, onnx_path)
-    finally:
-        if os.path.exists(temporary):
-            os.remove(temporary)
+        onnx.checker.check_model(model_proto)
+    except onnx.checker.ValidationError as error:
+        raise ValueError(f"{saved_model_dir}: tf2onnx could not convert it to ONNX: {error}") \
+            from error
+    temporary = f"{onnx_path}.tmp"
+    onnx.save(model_proto, temporary)
+    os.replace(temporary, onnx_path)
     return onnx_path
 
 

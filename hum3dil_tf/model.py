@@ -190,9 +190,9 @@ class HUM3DIL(keras.Model):
         with tf.GradientTape() as tape:
             outputs = self(inputs, training=True)
             terms, errors_cm, labelled_3d = self._loss_terms(outputs, labels)
-        # tf.distribute sums the gradients of the replicas: scale them so that they average.
-        replicas = tf.distribute.get_strategy().num_replicas_in_sync
-        gradients = tape.gradient(terms["loss"] / replicas, self.trainable_variables)
+            # tf.distribute sums the replicas' gradients: scale the loss so that they average.
+            replica_loss = terms["loss"] / tf.distribute.get_strategy().num_replicas_in_sync
+        gradients = tape.gradient(replica_loss, self.trainable_variables)
         self.optimizer.apply(gradients, self.trainable_variables)
         return self._update_metrics(terms, errors_cm, labelled_3d)
 

@@ -53,6 +53,7 @@ def make_example(seed=0, num_points=50, direction=None, velocity=MOVING, extrins
         "id": tf.constant(b"person"),
         "image": f32(rng.uniform(0, 1, (16, 8, 3))),
         "crop_box": f32([800.0, 500.0, 880.0, 700.0]),
+        "box_2d": f32([810.0, 510.0, 870.0, 690.0]),
         "points": f32(points), "box_3d": f32([*centre, 0.8, 0.6, 1.8, heading]),
         "intrinsic": f32(front["intrinsic"]), "extrinsic": f32(extrinsic),
         "width": f32(width), "height": f32(height),
@@ -119,6 +120,7 @@ def test_flip_mirrors_image_crop_box_and_intrinsic():
     np.testing.assert_array_equal(flipped["image"], example["image"].numpy()[:, ::-1])
     width = example["width"].numpy()
     np.testing.assert_allclose(flipped["crop_box"], [width - 880.0, 500.0, width - 800.0, 700.0])
+    np.testing.assert_allclose(flipped["box_2d"], [width - 870.0, 510.0, width - 810.0, 690.0])
     intrinsic = example["intrinsic"].numpy()
     expected = intrinsic.copy()
     expected[2], expected[7] = width - intrinsic[2], -intrinsic[7]

@@ -283,41 +283,57 @@ def test_same_seed_gives_the_same_batches(mixed_root):
 # bad data
 
 def corrupt_records(rng):
-    """Garbage bytes and a record whose keypoints/3d has 41 values instead of 42."""
-    example = tf.train.Example.FromString(schema.encode_example(make_values(rng, "bad", 3)))
-    del example.features.feature["keypoints/3d"].float_list.value[-1]
-    return [b"\x00garbage\xff" * 5, example.SerializeToString()]
+    """Garbage bytes, and records with 41 values in keypoints/3d, a NaN in box/3d and an
+    image that is not a JPEG."""
+    serialized = schema.encode_example(make_values(rng, "bad", 3))
+    wrong_size, not_finite, not_jpeg = (tf.train.Example.FromString(serialized)
+                                        for _ in range(3))
+    del wrong_size.features.feature["keypoints/3d"].float_list.value[-1]
+    not_finite.features.feature["box/3d"].float_list.value[2] = float("nan")
+    not_jpeg.features.feature["image/encoded"].bytes_list.value[0] = b"PNG?"
+    return [b"\x00garbage\xff" * 5] + [e.SerializeToString()
+                                       for e in (wrong_size, not_finite, not_jpeg)]
 
 
 def test_bad_records_are_skipped_counted_and_reported(tmp_path, caplog):
     rng = np.random.default_rng(2)
     good = [make_values(rng, f"good-{i}", 5, has_3d=i % 2 == 0) for i in range(4)]
-    garbage, wrong_size = corrupt_records(rng)
+    garbage, wrong_size, not_finite, not_jpeg = corrupt_records(rng)
     encoded = [schema.encode_example(v) for v in good]
-    bad_path, clean_path = write_split(
-        tmp_path, "test", [[encoded[0], garbage, encoded[1], wrong_size], encoded[2:]])
+    bad_path, other_path = write_split(
+        tmp_path, "test", [[encoded[0], garbage, encoded[1], wrong_size, not_finite],
+                           [encoded[2], not_jpeg, encoded[3]]])
     bad_records = pipeline.BadRecords()
     with caplog.at_level(logging.WARNING, logger="hum3dil_tf.data.pipeline"):
         batches = list(pipeline.build_dataset(tmp_path, "test", CONFIG, 8, False,
                                               bad_records=bad_records).as_numpy_iterator())
     assert sorted(i for x, _ in batches for i in x["id"]) == [b"good-0", b"good-1",
                                                               b"good-2", b"good-3"]
-    assert bad_records.count == 2
+    assert bad_records.count == 4
     messages = [r.getMessage() for r in caplog.records]
-    assert any(f"record 1 of {bad_path}" in m for m in messages)
-    assert any(f"record 3 of {bad_path}" in m and "keypoints/3d" in m for m in messages)
-    assert not any(clean_path in m for m in messages)
-    assert bad_path in bad_records.summary() and "skipped 2 records" in bad_records.summary()
+    assert len(messages) == 4
+    assert any(f"record 1 of {bad_path}: Could not parse example" in m for m in messages)
+    assert any(f"record 3 of {bad_path}: keypoints/3d: expected 42 values" in m
+               for m in messages)
+    assert any(f"record 4 of {bad_path}: box/3d: expected finite values" in m
+               for m in messages)
+    assert any(f"record 1 of {other_path}:" in m for m in messages)
+    assert bad_records.summary() == (
+        f"skipped 4 records that do not parse: {bad_path} (3), {other_path} (1)")
     bad_records.reset()
     assert bad_records.count == 0 and bad_records.summary() == ""
 
-    # Training skips them too and keeps going, counting each pass over the 2D-only stream.
+    # Training skips them too and keeps going, counting each pass over the 2D-only stream
+    # (two examples a pass here) and logging each bad record once.
     (tmp_path / "train").symlink_to(tmp_path / "test")
-    batches = first_batches(pipeline.build_dataset(tmp_path, "train", CONFIG, 4, True,
-                                                   frac_3d=0.5, seed=0,
-                                                   bad_records=bad_records), 6)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="hum3dil_tf.data.pipeline"):
+        batches = first_batches(pipeline.build_dataset(tmp_path, "train", CONFIG, 4, True,
+                                                       frac_3d=0.5, seed=0,
+                                                       bad_records=bad_records), 6)
     assert all(has_3d_labels(y).sum() == 2 for _, y in batches)
-    assert bad_records.count >= 2
+    assert bad_records.count >= 6 * 4
+    assert len(caplog.records) == 4
 
 
 def test_a_damaged_shard_ends_early_without_stopping(tmp_path):

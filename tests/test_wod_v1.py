@@ -1,5 +1,7 @@
 """WOD v1: Frame protos in tfrecords (written by wod_fixtures) -> examples of the schema."""
 
+import contextlib
+import io
 import json
 import struct
 import zlib
@@ -8,8 +10,8 @@ import numpy as np
 import pytest
 
 import wod_fixtures as F
-from hum3dil_tf import keypoints
-from hum3dil_tf.data import schema
+from hum3dil_tf import config, keypoints
+from hum3dil_tf.data import pipeline, schema
 from hum3dil_tf.data.wod import __main__ as cli
 from hum3dil_tf.data.wod import convert, examples, proto, range_image, v1
 
@@ -21,12 +23,15 @@ def segment():
 
 @pytest.fixture(scope="module")
 def converted(tmp_path_factory, segment):
+    """Converted with the CLI: (root, the summary it printed, the examples)."""
     root = tmp_path_factory.mktemp("wod_v1")
     (root / "training").mkdir()
     F.write_v1(root / "training" / "seg_one.tfrecord", segment)
-    summary = convert.write_local("v1", [str(root / "training")], str(root / "out"),
-                                  examples.ExampleOptions(), progress=False)
-    return root, summary, F.read_converted(root / "out")
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        cli.main(["convert", "--format", "v1", "--input", str(root / "training"),
+                  "--output", str(root / "out"), "--num-shards", "4"])
+    return root, printed.getvalue(), F.read_converted(root / "out")
 
 
 # ---- range images ----
@@ -127,8 +132,8 @@ def _field(number, wire_type, payload):
 
 
 def test_proto_subset_reads_waymo_field_numbers():
-    box = b"".join(_field(n, 1, struct.pack("<d", v))
-                   for n, v in [(1, 1.0), (2, 2.0), (3, 3.0), (4, 0.6), (5, 0.9), (6, 1.8), (7, 0.5)])
+    box_fields = [(1, 1.0), (2, 2.0), (3, 3.0), (4, 0.6), (5, 0.9), (6, 1.8), (7, 0.5)]
+    box = b"".join(_field(n, 1, struct.pack("<d", v)) for n, v in box_fields)
     keypoint = _field(1, 0, _varint(20)) + _field(2, 2, _field(1, 2, b"".join(
         _field(n, 1, struct.pack("<d", v)) for n, v in [(1, 4.0), (2, 5.0), (3, 6.0)])) +
         _field(2, 2, _field(1, 0, b"\x01")))
@@ -158,12 +163,17 @@ def test_repeated_numbers_parse_packed_or_not():
 # ---- conversion ----
 
 def test_conversion_keeps_and_drops_by_reason(converted, segment):
-    _, summary, found = converted
+    root, printed, found = converted
     frames = len(segment.frames)
-    assert summary.kept() == {"train": 3 * frames, "val": 0, "test": 0}
-    assert summary.dropped() == {r: F.EXPECTED_PER_FRAME[r] * frames for r in examples.DROP_REASONS}
+    assert f"kept {3 * frames}: train {3 * frames}, val 0, test 0" in printed
+    for reason, description in examples.DROP_REASONS.items():
+        assert f"  {reason} {F.EXPECTED_PER_FRAME[reason] * frames}: {description}" in printed
     assert {i.split("/", 2)[2] for i in found} == {
         "ped_a_front/1", "ped_b_front/1", "ped_b_front_left/2"}
+    info = schema.read_dataset_info(str(root / "out"))
+    assert info["counts"] == {"train": 3 * frames, "val": 0, "test": 0}
+    assert info["dropped"] == {r: F.EXPECTED_PER_FRAME[r] * frames for r in examples.DROP_REASONS}
+    assert info["source"] == "wod-v1"
 
 
 def test_converted_examples_match_the_scene(converted, segment):
@@ -179,27 +189,28 @@ def test_crop_is_clipped_to_the_image(converted):
     assert clipped and all(e["box/2d"][0] < 0 and e["image/crop_box"][0] == 0 for e in clipped)
 
 
-def test_converted_folder_is_a_dataset(converted):
-    root, summary, _ = converted
-    info = schema.read_dataset_info(str(root / "out"))
-    assert info["counts"] == summary.kept() and info["dropped"] == summary.dropped()
-    assert info["source"] == "wod-v1"
+def test_converted_folder_is_sharded_as_the_schema_reads_it(converted):
+    root, _, _ = converted
+    with pytest.raises(FileExistsError, match="already holds shards"):
+        convert.write_local("v1", [str(root / "training")], str(root / "out"),
+                            examples.ExampleOptions(), progress=False)
     files = schema.split_files(str(root / "out"), "train")
     assert [f.rsplit("/", 1)[1] for f in files] == [
-        f"train-{i:05d}-of-00006.tfrecord" for i in range(6)]
+        f"train-{i:05d}-of-00004.tfrecord" for i in range(4)]
     assert schema.split_files(str(root / "out"), "val") == []
 
 
-def test_validation_is_split_by_subject(tmp_path, segment):
-    F.write_v1(tmp_path / "seg_one.tfrecord", segment)
-    options = examples.ExampleOptions(seed=3)
-    convert.write_local("v1", [str(tmp_path / "seg_one.tfrecord")], str(tmp_path / "out"), options,
-                        wod_split="validation", progress=False)
-    found = F.read_converted(tmp_path / "out")
-    assert found
-    for split, example in found.values():
-        subject = example["subject_id"].decode()
-        assert split == examples.assign_split("validation", subject, options.seed)
+def test_converted_folder_feeds_the_input_pipeline(converted):
+    root, _, _ = converted
+    batches = pipeline.build_dataset(str(root / "out"), "train", config.get_preset("small"), 3,
+                                     training=False)
+    x, y = next(iter(batches))
+    assert x["image"].shape[0] == 3 and np.all(np.sum(x["points_mask"], axis=1) > 0)
+    assert np.any(y["keypoints_3d_visibility"] > 0) and np.any(y["keypoints_2d_visibility"] > 0)
+
+
+def test_validation_is_halved_by_subject():
+    """(test_wod_v2 converts a validation segment and checks each example's split.)"""
     subjects = [f"segment/{i}" for i in range(4000)]
     seed_0 = np.array([examples.assign_split("validation", s, 0) == "val" for s in subjects])
     seed_1 = np.array([examples.assign_split("validation", s, 1) == "val" for s in subjects])
@@ -243,15 +254,14 @@ def test_corrupt_records_and_files_are_reported_skipped_and_counted(tmp_path, se
 
 # ---- CLI ----
 
-def test_cli_convert_prints_the_summary(tmp_path, segment, capsys):
-    F.write_v1(tmp_path / "seg_one.tfrecord", segment)
-    cli.main(["convert", "--format", "v1", "--input", str(tmp_path / "seg_one.tfrecord"),
-              "--output", str(tmp_path / "out"), "--wod-split", "training", "--num-shards", "2"])
-    out = capsys.readouterr().out
-    assert "kept 6: train 6, val 0, test 0" in out
-    for reason in examples.DROP_REASONS:
-        assert f"  {reason} " in out
-    assert len(schema.split_files(str(tmp_path / "out"), "train")) == 2
+def test_cli_reports_bad_paths_and_flags(tmp_path):
+    with pytest.raises(SystemExit, match="--wod-split"):
+        cli.main(["convert", "--format", "v1", "--input", str(tmp_path), "--output", "out"])
+    with pytest.raises(SystemExit, match="no such file"):
+        cli.main(["inspect", str(tmp_path / "missing.tfrecord")])
+    with pytest.raises(SystemExit, match="need --runner"):
+        cli.main(["convert", "--format", "v1", "--input", str(tmp_path), "--wod-split",
+                  "training", "--output", "out", "--project", "p"])
 
 
 def test_cli_inspect_json(tmp_path, segment, capsys):

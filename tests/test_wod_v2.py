@@ -1,6 +1,7 @@
 """WOD v2: parquet components (written by wod_fixtures, documented and released column types)
 -> examples of the schema."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -129,8 +130,8 @@ def _null_first(path, column):
 def test_corrupt_files_and_rows_are_reported_skipped_and_counted(tmp_path, segment, capsys):
     root = tmp_path / "training"
     F.write_v2(root, segment, F.RELEASED)
-    F.write_v2(root, F.make_segment("seg_two", seed=1))
-    F.write_v2(root, F.make_segment("seg_three", seed=2))
+    F.write_v2(root, dataclasses.replace(segment, name="seg_two"))
+    F.write_v2(root, dataclasses.replace(segment, name="seg_three"))
     (root / "lidar_box" / "seg_two.parquet").write_bytes(b"PAR1 not really parquet")
     (root / "vehicle_pose" / "seg_three.parquet").unlink()
     _null_first(root / "camera_box" / "seg_one.parquet", "[CameraBoxComponent].box.center.x")
@@ -138,7 +139,7 @@ def test_corrupt_files_and_rows_are_reported_skipped_and_counted(tmp_path, segme
                                   progress=False)
     report = capsys.readouterr().err
     assert "lidar_box/seg_two.parquet: not a readable parquet file" in report
-    assert "vehicle_pose/seg_three.parquet: not a readable parquet file" in report
+    assert "vehicle_pose/seg_three.parquet: missing" in report
     assert "camera_box/seg_one.parquet row 0: [CameraBoxComponent].box.center.x: null" in report
     assert summary.counts["corrupt"] == 3
     # Row 0 of camera_box is ped_a in FRONT in the first frame: one example fewer.

@@ -84,7 +84,7 @@ class SegmentTruth:
     name: str
     frames: list
     cameras: dict                       # camera id -> calibration (WOD names)
-    lasers: dict                        # laser id -> (extrinsic, inclinations lowest first or None, min, max)
+    lasers: dict    # laser id -> (extrinsic, inclinations lowest first or None, min, max)
 
 
 def camera_id(name):
@@ -137,15 +137,16 @@ def _row_inclinations(laser):
 
 def _laser_direction(inclination, azimuth):
     """Unit direction in the laser frame: yaw by azimuth of the x axis pitched up by inclination."""
-    return np.einsum("nij,j->ni", np.stack([_rz(a) @ _ry(-i) for a, i in zip(azimuth, inclination)]),
-                     [1.0, 0.0, 0.0])
+    rotations = np.stack([_rz(a) @ _ry(-i) for a, i in zip(azimuth, inclination)])
+    return rotations[:, :, 0]  # the image of the x axis
 
 
 def project_pinhole(camera, points_vehicle):
     """[N, 2] pixels of vehicle points in a camera, without distortion (fixture labels only)."""
     local = _transform(np.linalg.inv(camera["extrinsic"]), np.atleast_2d(points_vehicle))
     f_u, f_v, c_u, c_v = camera["intrinsic"][:4]
-    return np.stack([c_u - f_u * local[:, 1] / local[:, 0], c_v - f_v * local[:, 2] / local[:, 0]], -1)
+    return np.stack([c_u - f_u * local[:, 1] / local[:, 0],
+                     c_v - f_v * local[:, 2] / local[:, 0]], -1)
 
 
 def box_corners(box_3d):
@@ -276,7 +277,8 @@ def _encode_laser(points, sources, laser, shape, pixel_pose=None, frame_pose=Non
     inclination = np.arcsin(local[:, 2] / distance)
     row = np.argmin(np.abs(inclination[:, None] - inclinations[None]), axis=1)
     step = np.abs(np.diff(inclinations)).max()
-    keep = (inclination <= inclinations.max() + step / 2) & (inclination >= inclinations.min() - step / 2)
+    keep = ((inclination <= inclinations.max() + step / 2)
+            & (inclination >= inclinations.min() - step / 2))
     image = np.zeros((height, width, 4), np.float32)
     source = -np.ones((height, width), int)
     for i in np.argsort(-distance):  # nearest written last
@@ -286,7 +288,8 @@ def _encode_laser(points, sources, laser, shape, pixel_pose=None, frame_pose=Non
     rows, cols = np.nonzero(image[..., 0] > 0)
     stored = image[rows, cols, 0].astype(np.float64)
     azimuth_laser = np.pi * (1 - (2 * cols + 1) / width) - yaw
-    returns = _transform(extrinsic, stored[:, None] * _laser_direction(inclinations[rows], azimuth_laser))
+    returns = _transform(
+        extrinsic, stored[:, None] * _laser_direction(inclinations[rows], azimuth_laser))
     if column_poses is not None:
         pose = column_poses[cols]
         world = np.einsum("nij,nj->ni", pose[:, :3, :3], returns) + pose[:, :3, 3]
@@ -331,9 +334,9 @@ def make_segment(name="seg_one", num_frames=2, seed=0):
         frame_pose = the_rig["frame_pose"].copy()
         frame_pose[:3, 3] += frame_pose[:3, :3] @ [2.0 * index, 0.0, 0.0]
         persons = _persons(index, cameras, rng)
-        clouds = [_surface_points(p, rng) for p in persons
-                  if p.casts_points and p.type == 2 and p.has_laser_label]
-        owners = [p.object_id for p in persons if p.casts_points and p.type == 2 and p.has_laser_label]
+        seen = [p for p in persons if p.casts_points and p.type == 2 and p.has_laser_label]
+        clouds = [_surface_points(p, rng) for p in seen]
+        owners = [p.object_id for p in seen]
         ground = _ground_points(persons, rng)
         points = np.concatenate(clouds + [ground])
         sources = np.concatenate([np.full(len(c), i) for i, c in enumerate(clouds)] +
@@ -393,9 +396,10 @@ def find_label(segment, example_id):
     name, timestamp, camera_object, camera = example_id.split("/")
     assert name == segment.name
     frame = next(f for f in segment.frames if f.timestamp_micros == int(timestamp))
+    camera = int(camera)
     person = next(p for p in frame.persons
-                  if p.cameras.get(int(camera)) and p.cameras[int(camera)].object_id == camera_object)
-    return frame, person, person.cameras[int(camera)]
+                  if camera in p.cameras and p.cameras[camera].object_id == camera_object)
+    return frame, person, person.cameras[camera]
 
 
 def assert_example_matches_truth(segment, example, atol_m=1e-4):
@@ -407,9 +411,11 @@ def assert_example_matches_truth(segment, example, atol_m=1e-4):
     assert example["subject_id"].decode() == f"{segment.name}/{person.object_id}"
     np.testing.assert_allclose(example["box/3d"], person.box_3d, atol=1e-5)
     np.testing.assert_allclose(example["box/2d"], label.box_2d, atol=1e-3)
-    np.testing.assert_allclose(example["keypoints/3d"].reshape(14, 3), person.keypoints_3d, atol=1e-5)
+    np.testing.assert_allclose(example["keypoints/3d"].reshape(14, 3), person.keypoints_3d,
+                               atol=1e-5)
     np.testing.assert_array_equal(example["keypoints/3d_visibility"], person.visibility_3d)
-    np.testing.assert_allclose(example["keypoints/2d"].reshape(14, 2), label.keypoints_2d, atol=1e-3)
+    np.testing.assert_allclose(example["keypoints/2d"].reshape(14, 2), label.keypoints_2d,
+                               atol=1e-3)
     np.testing.assert_array_equal(example["keypoints/2d_visibility"], label.visibility_2d)
     crop = expected_crop(label.box_2d, calibration["width"], calibration["height"])
     np.testing.assert_array_equal(example["image/crop_box"], crop)
@@ -497,16 +503,17 @@ def frame_proto(segment, frame):
             box.length, box.width, box.height = length, width, height
             for i in np.nonzero(person.visibility_3d)[0]:
                 k = label.laser_keypoints.keypoint.add(type=keypoints.LASER_TYPE_IDS[i])
-                k.keypoint_3d.location_m.x, k.keypoint_3d.location_m.y, k.keypoint_3d.location_m.z = \
-                    person.keypoints_3d[i]
+                location = k.keypoint_3d.location_m
+                location.x, location.y, location.z = person.keypoints_3d[i]
                 k.keypoint_3d.visibility.is_occluded = bool(person.visibility_3d[i] == 1)
         for name, cam in person.cameras.items():
             if name not in labels_by_camera:
                 labels_by_camera[name] = out.camera_labels.add(name=name)
             label = labels_by_camera[name].labels.add(id=cam.object_id, type=person.type)
             box = label.box
-            box.center_x, box.center_y = (cam.box_2d[0] + cam.box_2d[2]) / 2, (cam.box_2d[1] + cam.box_2d[3]) / 2
-            box.length, box.width = cam.box_2d[2] - cam.box_2d[0], cam.box_2d[3] - cam.box_2d[1]
+            x_min, y_min, x_max, y_max = cam.box_2d
+            box.center_x, box.center_y = (x_min + x_max) / 2, (y_min + y_max) / 2
+            box.length, box.width = x_max - x_min, y_max - y_min  # x (column) and y extents
             if person.associated:
                 label.association.laser_object_id = person.object_id
             for i in np.nonzero(cam.visibility_2d)[0]:
@@ -556,7 +563,10 @@ def _write_table(root, component, segment, columns, types, row_group_size=None):
 
 def write_v2(root, segment, types=DOCUMENTED):
     """Writes the segment as v2 component files under root (a pathlib.Path)."""
-    fixed = lambda size, value: pa.list_(value, size) if types.fixed_size else pa.list_(value)  # noqa: E731
+
+    def fixed(size, value):
+        return pa.list_(value, size) if types.fixed_size else pa.list_(value)
+
     name_type = pa.string() if types.names_as_strings else pa.int8()
     camera_name = (lambda n: _CAMERA_NAMES[n]) if types.names_as_strings else int
     laser_name = (lambda n: _LASER_NAMES[n]) if types.names_as_strings else int
@@ -597,7 +607,8 @@ def write_v2(root, segment, types=DOCUMENTED):
     images, lidar, lidar_pose, vehicle_pose = [], [], [], []
     laser_boxes, camera_boxes, laser_hkp, camera_hkp, links = [], [], [], [], []
     for frame in segment.frames:
-        key = {"key.segment_context_name": seg, "key.frame_timestamp_micros": frame.timestamp_micros}
+        key = {"key.segment_context_name": seg,
+               "key.frame_timestamp_micros": frame.timestamp_micros}
         vehicle_pose.append({**key, "[VehiclePoseComponent].world_from_vehicle.transform":
                              list(frame.frame_pose.reshape(-1))})
         im = "[CameraImageComponent]"
@@ -651,7 +662,8 @@ def write_v2(root, segment, types=DOCUMENTED):
                 cb = "[CameraBoxComponent].box"
                 b = cam.box_2d
                 camera_boxes.append({
-                    **ckey, f"{cb}.center.x": (b[0] + b[2]) / 2, f"{cb}.center.y": (b[1] + b[3]) / 2,
+                    **ckey, f"{cb}.center.x": (b[0] + b[2]) / 2,
+                    f"{cb}.center.y": (b[1] + b[3]) / 2,
                     f"{cb}.size.x": b[2] - b[0], f"{cb}.size.y": b[3] - b[1],
                     "[CameraBoxComponent].type": person.type})
                 if person.associated:

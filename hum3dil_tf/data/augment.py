@@ -90,6 +90,7 @@ def flip_example(example):
     flipped.update(
         image=tf.image.flip_left_right(example["image"]),
         crop_box=tf.stack([width - x_max, y_min, width - x_min, y_max]),
+        box_2d=_flipped_box_2d(example["box_2d"], width),
         points=_transform_points(mirror, example["points"]),
         box_3d=tf.cast(box_3d, example["box_3d"].dtype),
         intrinsic=flipped_intrinsic,
@@ -134,3 +135,9 @@ def augment_example(example, seed, flip_probability=0.5, point_jitter_m=0.01,
     example["image"] = jitter_colour(example["image"], colour_seed, brightness_delta,
                                      contrast_delta, saturation_delta)
     return example
+
+
+def _flipped_box_2d(box_2d, width):
+    """A camera box [x_min, y_min, x_max, y_max] (px) mirrored about the image's centre line."""
+    x_min, y_min, x_max, y_max = tf.unstack(box_2d)
+    return tf.stack([width - x_max, y_min, width - x_min, y_max])

@@ -18,18 +18,19 @@ tf.distribute cuts from a global batch share them fairly. The batches never end 
 steps_per_epoch); a stream that a batch needs but that holds no example raises an
 InvalidArgumentError naming it (after one pass over the split finds none). Optional
 augmentation (`augment.augment_example`). Random choices are stateless, drawn from `seed`:
-the same seed gives the same batches.
+datasets built with the same seed give the same batches (iterating one dataset object a
+second time reshuffles, as tf.data does).
 
-Evaluation (`training=False`): one pass, in file and record order, no shuffle, no
-augmentation; the last batch may be smaller. x also holds `id` (string [B]) and
-`num_points` (int32 [B], the points of the record before trimming), METADATA_KEYS, which the
-model ignores. Points are trimmed with a seed drawn from the example's id, so an example is
-always sampled alike.
+Evaluation (`training=False`): one pass in a fixed order (a record from each shard in turn,
+shards in file order), no shuffle, no augmentation; the last batch may be smaller. x also
+holds METADATA_KEYS, which the model ignores: `id` (string [B]), `num_points` (int32 [B],
+the points of the record before trimming) and `box_2d` (float32 [B, 4], the camera box, px). Points are trimmed with a seed drawn from the
+example's id, so an example is always sampled alike.
 
 Bad records: a record that does not parse (garbage bytes, a feature of the wrong size or not
 finite, an image that is not a JPEG) is skipped, logged as a warning with its file, its index
-in the file and the reason, and counted in a `BadRecords` (show `summary()` at the end of an
-epoch). The check runs on every record without raising: parsing runs in a nested one-element
+in the file and the reason (once), and counted in a `BadRecords` (show `summary()` at the end
+of an epoch). The check runs on every record without raising: parsing runs in a nested one-element
 dataset with `ignore_errors`, and only a failure takes the slow Python path that logs it. A
 shard whose TFRecord framing is damaged (truncated, bad checksum) ends at the damage, with
 TensorFlow's own warning. In training, both streams check every record; the 2D-only one (the 3D
@@ -55,7 +56,7 @@ from hum3dil_tf.data.points import sample_points
 
 # Model inputs that an example carries unchanged; x adds points_box and points_mask.
 UNCHANGED_INPUT_KEYS = ("image", "crop_box", "box_3d", *CALIBRATION_KEYS, *IMAGE_METADATA_KEYS)
-METADATA_KEYS = ("id", "num_points")
+METADATA_KEYS = ("id", "num_points", "box_2d")
 
 SHARDS_READ_AT_ONCE = 8
 REASON_CHARS = 200
@@ -64,11 +65,16 @@ _log = logging.getLogger(__name__)
 
 
 class BadRecords:
-    """The records skipped because they do not parse: a count per file (thread-safe)."""
+    """The records skipped because they do not parse: a count per file (thread-safe).
+
+    Each bad record is logged (a warning) the first time it is skipped and counted every
+    time; reset() starts a new count (e.g. each epoch).
+    """
 
     def __init__(self):
         self._lock = threading.Lock()
         self._per_file = collections.Counter()
+        self._logged = set()
 
     @property
     def count(self):
@@ -77,10 +83,13 @@ class BadRecords:
             return sum(self._per_file.values())
 
     def add(self, path, index, reason):
-        """Counts record `index` (0-based) of file `path` as skipped and logs why."""
+        """Counts record `index` (0-based) of file `path` as skipped; logs why, once."""
         with self._lock:
             self._per_file[path] += 1
-        _log.warning("skipped record %d of %s: %s", index, path, reason)
+            first_time = (path, index) not in self._logged
+            self._logged.add((path, index))
+        if first_time:
+            _log.warning("skipped record %d of %s: %s", index, path, reason)
 
     def summary(self):
         """One line with the count and the files, e.g. for the end of an epoch; '' if none."""
@@ -123,6 +132,7 @@ def decode_example(serialized, crop_height_px, crop_width_px):
         "crop_box": features["image/crop_box"],
         "points": features["lidar/points"],
         "box_3d": features["box/3d"],
+        "box_2d": features["box/2d"],
         "intrinsic": features["camera/intrinsic"],
         "extrinsic": tf.reshape(features["camera/extrinsic"], [4, 4]),
         "width": tf.cast(features["camera/width"], tf.float32),
@@ -148,14 +158,14 @@ def to_model_inputs(example, max_points, seed=None):
 
     Points and 3D joints go to the box frame; the points are shuffled and trimmed or padded
     to max_points (sample_points with `seed`); unlabelled joints (visibility 0) are zeros.
-    x also holds METADATA_KEYS (`id`, `num_points`).
+    x also holds METADATA_KEYS (`id`, `num_points`, `box_2d`).
     """
     box_3d = example["box_3d"]
     points_box = geometry.vehicle_to_box(example["points"], box_3d)
     points_box, points_mask = sample_points(points_box, max_points, seed)
     x = {key: example[key] for key in UNCHANGED_INPUT_KEYS}
     x.update(points_box=points_box, points_mask=points_mask, id=example["id"],
-             num_points=tf.shape(example["points"])[0])
+             num_points=tf.shape(example["points"])[0], box_2d=example["box_2d"])
     labelled_3d = tf.cast(example["keypoints_3d_visibility"] > 0, tf.float32)[:, None]
     labelled_2d = tf.cast(example["keypoints_2d_visibility"] > 0, tf.float32)[:, None]
     y = {
@@ -186,9 +196,10 @@ def build_dataset(root, split, config, batch_size, training, *, frac_3d=TrainCon
         ordered pass that keeps `id` and `num_points`.
       frac_3d: share of 3D-labelled examples in each training batch (0 and 1 allowed).
       augment: training only: flip, point jitter and colour jitter (augment.augment_example).
-      seed: None, or an int that makes shuffling, sampling and augmentation repeatable.
-      bad_records: a BadRecords that counts the skipped records (one is made if None; each
-        skip is logged either way).
+      seed: None, or an int that makes shuffling, sampling and augmentation repeatable
+        (evaluation: an example's point sample depends only on seed and its id).
+      bad_records: a BadRecords that counts the skipped records (one is made if None; bad
+        records are logged either way).
       shuffle_buffer: records held by each shuffle buffer.
 
     Raises:
@@ -245,8 +256,8 @@ def _training_stream(files, has_3d, size, config, augment, seed, shuffle_buffer,
                      missing):
     """Endless batches of `size` examples with (has_3d) or without 3D labels."""
     records = _checked_records(files, shuffle_files=True, seed=seed, reporter=reporter)
-    records = records.filter(lambda path, index, serialized, is_3d: is_3d == has_3d)
-    records = records.map(lambda path, index, serialized, is_3d: serialized)
+    records = records.filter(lambda serialized, is_3d: is_3d == has_3d)
+    records = records.map(lambda serialized, is_3d: serialized)
     records = records.shuffle(shuffle_buffer, seed=seed, reshuffle_each_iteration=True)
     # repeat() ends only when the stream is empty; then the next element raises.
     records = records.repeat().concatenate(_raising(missing))
@@ -269,7 +280,7 @@ def _training_stream(files, has_3d, size, config, augment, seed, shuffle_buffer,
 def _evaluation_batches(files, config, batch_size, seed, bad_records):
     records = _checked_records(files, shuffle_files=False, seed=None, reporter=bad_records)
 
-    def decode(path, index, serialized, is_3d):
+    def decode(serialized, is_3d):
         example = decode_example(serialized, config.crop_height_px, config.crop_width_px)
         id_seed = tf.strings.to_hash_bucket_fast(example["id"], 2**62)
         sample_seed = tf.stack([tf.constant(seed or 0, tf.int64), id_seed])
@@ -294,7 +305,7 @@ def _read_shard(path):
 
 
 def _checked_records(files, shuffle_files, seed, reporter):
-    """(path, index, serialized, has_3d) of the records of files that parse.
+    """(serialized, has_3d) of the records of files that parse.
 
     Shards are read SHARDS_READ_AT_ONCE at a time, in parallel, a record from each in turn
     (in file order unless shuffle_files). Records that do not parse are dropped, and counted
@@ -315,12 +326,11 @@ def _checked_records(files, shuffle_files, seed, reporter):
             ok = tf.cond(ok, lambda: ok, lambda: tf.reshape(tf.py_function(
                 lambda *args: _report(reporter, *args), [path, index, serialized], tf.bool),
                 []))
-        return path, index, serialized, ok, has_3d
+        return serialized, ok, has_3d
 
     checked = records.map(check, num_parallel_calls=tf.data.AUTOTUNE)
-    checked = checked.filter(lambda path, index, serialized, ok, has_3d: ok)
-    return checked.map(lambda path, index, serialized, ok, has_3d:
-                       (path, index, serialized, has_3d))
+    checked = checked.filter(lambda serialized, ok, has_3d: ok)
+    return checked.map(lambda serialized, ok, has_3d: (serialized, has_3d))
 
 
 def _inspect(serialized):
@@ -337,7 +347,8 @@ def _report(reporter, path, index, serialized):
         ok, _ = _inspect(serialized)
         reason = "empty JPEG" if not ok else "unknown error"
     except tf.errors.OpError as error:
-        message = re.sub(r"\{\{function_node [^}]*\}\}", "", error.message).strip()
+        message = re.sub(r"\{\{function_node [^}]*\}\}|\[Op:\w+\]( name:.*)?", "",
+                         error.message).strip()
         reason = message.splitlines()[0][:REASON_CHARS]
     reporter.add(path.numpy().decode(), int(index.numpy()), reason)
     return False

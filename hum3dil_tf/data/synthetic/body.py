@@ -21,6 +21,7 @@ POSE_WEIGHTS = (0.2, 0.34, 0.07, 0.11, 0.06, 0.07, 0.06, 0.09)
 GESTURES = ("wave", "point", "phone", "hips", "crossed", "raise", "spread", "pockets")
 CARRIED = ("bag", "box")
 SIDES = {"left": 1.0, "right": -1.0}  # sign of the body-frame y of each side
+_TYRE_SEGMENTS = 12
 
 # Depth of each keypoint under the body surface as a fraction of stature: the slack of the
 # occlusion depth test (a joint seen through its own limb is visible).
@@ -428,13 +429,16 @@ def _bicycle(sk, pose, frame_material, wheel_material):
     phase = pose.angles.get("crank", 0.0)
     pedals = {s: bb + [crank * np.cos(phase + off), sign * 0.1 * scale, crank * np.sin(phase + off)]
               for (s, sign), off in zip(SIDES.items(), (0.0, np.pi))}
-    eye = np.eye(3)
     tubes = [(bb, saddle), (bb, head_top - [0.02, 0, 0.12 * scale]), (saddle, head_top),
              (rear, bb), (rear, saddle), (head_top, front), (grips["left"], grips["right"])]
     solids = [raycast.Capsule(a, b, 0.018 * scale, frame_material) for a, b in tubes]
-    solids += [raycast.Ellipsoid(c, eye, np.array([wheel_r, 0.02, wheel_r]), wheel_material)
-               for c in (rear, front)]
-    solids.append(raycast.Ellipsoid(saddle, eye, np.array([0.12, 0.06, 0.03]) * scale,
+    # Each tyre a ring of capsules, so the wheels can be seen (and scanned) through.
+    angles = np.linspace(0, 2 * np.pi, _TYRE_SEGMENTS + 1)
+    ring = (wheel_r - 0.02) * np.stack([np.cos(angles), np.zeros_like(angles), np.sin(angles)], 1)
+    for hub in (rear, front):
+        solids += [raycast.Capsule(hub + p, hub + q, 0.022 * scale, wheel_material)
+                   for p, q in zip(ring[:-1], ring[1:])]
+    solids.append(raycast.Ellipsoid(saddle, np.eye(3), np.array([0.12, 0.06, 0.03]) * scale,
                                     wheel_material))
     return solids, hip, pedals, grips
 

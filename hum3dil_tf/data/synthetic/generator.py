@@ -189,9 +189,8 @@ def make_example(spec, seed, config, rig=None):
     meta = ego.image_metadata(rig, camera_name, motion)
     camera_centre = calib["extrinsic"][:3, 3]
     project = _projector()
+    posed = body.build_body(subject, body.sample_pose(rng), scene.prop_material(rng))
     for _ in range(_PLACEMENT_TRIES):
-        pose = body.sample_pose(rng)
-        posed = body.build_body(subject, pose, scene.prop_material(rng))
         xy, _ = _sample_position(rng, rig, camera_name, config)
         heading = rng.uniform(-np.pi, np.pi)
         position = np.array([xy[0], xy[1], rng.normal(0.0, 0.05)])
@@ -211,10 +210,10 @@ def make_example(spec, seed, config, rig=None):
         raise RuntimeError(f"example {spec.index}: no placement in view of {camera_name} after "
                            f"{_PLACEMENT_TRIES} tries; check the distance settings of {config}")
     box_3d = _box_3d(posed, heading, position)
-    world = scene.sample_scene(rng, person, camera_centre, position[2], config.occluder_prob,
-                               config.clutter_prob)
     laser = rig["lasers"]["TOP"]
-    points = lidar.scan(world.solids, laser, box_3d, rng, config.box_margin_m)
+    world = scene.sample_scene(rng, person, [camera_centre, laser["extrinsic"][:3, 3]],
+                               position[2], config.occluder_prob, config.clutter_prob)
+    points = lidar.scan(world.solids, rig["lasers"], box_3d, rng, config.box_margin_m)
 
     kp3d = person.laser_keypoints()
     uv_kp, depth_kp, valid_kp = uv[-14:], depth[-14:], valid[-14:]
@@ -293,34 +292,40 @@ def _init_worker():
     tf.config.threading.set_inter_op_parallelism_threads(1)
 
 
+def serialized_examples(specs, seed, config, workers=2):
+    """Serialized examples of specs, in order, made by `workers` processes (1: this one)."""
+    if workers < 1:
+        raise ValueError(f"workers: expected >= 1, got {workers}")
+    jobs = [(spec, seed, config) for spec in specs]
+    if workers == 1:
+        yield from map(_encode, jobs)
+        return
+    context = multiprocessing.get_context("spawn")
+    with context.Pool(workers, initializer=_init_worker) as pool:
+        yield from pool.imap(_encode, jobs, chunksize=4)
+
+
+def plan(num_examples, seed, config):
+    """The ExampleSpecs of a dataset of num_examples drawn with config."""
+    return labels.plan(num_examples, seed, config.val_frac, config.test_frac,
+                       config.examples_per_subject, dict(zip(labels.LABEL_KINDS, config.train_mix)),
+                       dict(zip(labels.LABEL_KINDS, config.eval_mix)))
+
+
 def generate_dataset(out_dir, num_examples, seed, workers=2, config=None, progress=True):
     """Writes out_dir/{train,val,test}/*.tfrecord and out_dir/dataset.json; returns the info
     written to dataset.json. Deterministic for a seed whatever the number of workers."""
     config = config or SyntheticConfig()
-    if workers < 1:
-        raise ValueError(f"workers: expected >= 1, got {workers}")
-    mix = dict(zip(labels.LABEL_KINDS, config.train_mix))
-    eval_mix = dict(zip(labels.LABEL_KINDS, config.eval_mix))
-    specs = labels.plan(num_examples, seed, config.val_frac, config.test_frac,
-                        config.examples_per_subject, mix, eval_mix)
+    specs = plan(num_examples, seed, config)
     counts = labels.counts(specs)
     writers = _ShardWriters(out_dir, counts, config.examples_per_shard)
-    jobs = [(spec, seed, config) for spec in specs]
-    bar = tqdm.tqdm(total=len(jobs), desc="synthetic examples", unit="ex", disable=not progress)
+    examples = serialized_examples(specs, seed, config, workers)
     try:
-        if workers == 1:
-            results = map(_encode, jobs)
-            for spec, serialized in zip(specs, results):
-                writers.write(spec.split, serialized)
-                bar.update()
-        else:
-            context = multiprocessing.get_context("spawn")
-            with context.Pool(workers, initializer=_init_worker) as pool:
-                for spec, serialized in zip(specs, pool.imap(_encode, jobs, chunksize=4)):
-                    writers.write(spec.split, serialized)
-                    bar.update()
+        for spec, serialized in tqdm.tqdm(zip(specs, examples), total=len(specs),
+                                          desc="synthetic examples", unit="ex",
+                                          disable=not progress):
+            writers.write(spec.split, serialized)
     finally:
-        bar.close()
         writers.close()
     info = {"source": "synthetic", "generator_version": GENERATOR_VERSION, "seed": seed,
             "counts": counts, "config": dataclasses.asdict(config)}

@@ -1,8 +1,10 @@
-"""The rig's TOP LiDAR, ray cast: 64 real beam inclinations, 2,650 azimuth steps a revolution.
+"""The rig's LiDARs, ray cast: the TOP laser (64 real beam inclinations, 2,650 azimuth steps a
+revolution, 75 m) and the four short-range lasers (200 beams spread evenly between the rig's
+inclination limits, 600 steps, 20 m, the half-space in front of each: the car hides the rest).
+Like the WOD converter, a pedestrian's points are those of every laser in the enlarged box.
 
-Only the beams and columns that can see the pedestrian's enlarged 3D box are cast. Returns get
-Gaussian range noise and drop out at random, more often at grazing incidence; the points kept
-are those inside the enlarged box, as WOD crops keep them. The sweep is treated as
+Only the beams and columns that can see the enlarged 3D box are cast. Returns get Gaussian
+range noise and drop out at random, more often at grazing incidence. A sweep is treated as
 instantaneous at the frame time, so points are in the frame's vehicle frame.
 """
 
@@ -10,7 +12,11 @@ import numpy as np
 
 from hum3dil_tf.data.synthetic import raycast
 
-AZIMUTH_STEPS = 2650
+# name -> (azimuth steps a revolution, rows when the rig gives no beam list, max range m,
+#          half width of the azimuth window seen, rad)
+LASERS = {"TOP": (2650, 64, 75.0, np.pi), "FRONT": (600, 200, 20.0, np.pi / 2),
+          "REAR": (600, 200, 20.0, np.pi / 2), "SIDE_LEFT": (600, 200, 20.0, np.pi / 2),
+          "SIDE_RIGHT": (600, 200, 20.0, np.pi / 2)}
 
 
 def box_frame(points, box_3d):
@@ -39,23 +45,34 @@ def _wrap(angle):
     return (angle + np.pi) % (2 * np.pi) - np.pi
 
 
-def scan(solids, laser, box_3d, rng, margin_m, range_noise_m=0.02, dropout=0.05):
-    """LiDAR points [n, 3] (vehicle frame, m) inside box_3d [7] grown by margin_m.
+def beam_inclinations(laser, rows):
+    """[rows] inclinations (rad): the rig's list, or rows spread evenly between its limits."""
+    values = np.asarray(laser["beam_inclinations"], np.float64)
+    if values.size:
+        return values
+    low, high = float(laser["beam_inclination_min"]), float(laser["beam_inclination_max"])
+    return low + (np.arange(rows) + 0.5) / rows * (high - low)
 
-    solids: everything the laser can hit; laser: the rig's TOP laser dict (beam_inclinations
-    [64] rad, extrinsic [4, 4] laser -> vehicle).
-    """
+
+def scan_laser(solids, laser, name, box_3d, rng, margin_m, range_noise_m, dropout):
+    """Points [n, 3] (vehicle frame) of one laser of the rig inside the enlarged box."""
+    steps, rows, max_range_m, half_window = LASERS[name]
     rotation, origin = laser["extrinsic"][:3, :3], laser["extrinsic"][:3, 3]
     corners = (box_corners(box_3d, margin_m) - origin) @ rotation
-    centre_azimuth = np.arctan2(*((np.asarray(box_3d[:3]) - origin) @ rotation)[1::-1])
+    centre = (np.asarray(box_3d[:3]) - origin) @ rotation
+    if np.hypot(*centre[:2]) > max_range_m + np.linalg.norm(box_3d[3:5]):
+        return np.zeros((0, 3))
+    centre_azimuth = np.arctan2(centre[1], centre[0])
     azimuth = _wrap(np.arctan2(corners[:, 1], corners[:, 0]) - centre_azimuth)
     elevation = np.arctan2(corners[:, 2], np.hypot(corners[:, 0], corners[:, 1]))
-    step = 2 * np.pi / AZIMUTH_STEPS
+    step = 2 * np.pi / steps
     # WOD range image columns: column 0 looks backwards (azimuth pi), azimuth decreasing.
-    column_azimuth = np.pi - (np.arange(AZIMUTH_STEPS) + 0.5) * step
+    column_azimuth = np.pi - (np.arange(steps) + 0.5) * step
     relative = _wrap(column_azimuth - centre_azimuth)
-    columns = column_azimuth[(relative >= azimuth.min() - step) & (relative <= azimuth.max() + step)]
-    inclinations = np.asarray(laser["beam_inclinations"])
+    seen = ((relative >= azimuth.min() - step) & (relative <= azimuth.max() + step)
+            & (np.abs(column_azimuth) <= half_window))
+    columns = column_azimuth[seen]
+    inclinations = beam_inclinations(laser, rows)
     beams = inclinations[(inclinations >= elevation.min() - 0.005)
                          & (inclinations <= elevation.max() + 0.005)]
     if not len(columns) or not len(beams):
@@ -69,12 +86,21 @@ def scan(solids, laser, box_3d, rng, margin_m, range_noise_m=0.02, dropout=0.05)
     distance = raycast.from_tiles(distance, *shape).reshape(-1)
     index = raycast.from_tiles(index, *shape).reshape(-1)
     directions = directions.reshape(-1, 3)
-    hit = np.isfinite(distance)
+    hit = distance <= max_range_m
     distance, index, directions = distance[hit], index[hit], directions[hit]
     points = origin + distance[:, None] * directions
     cos_incidence = np.abs(np.einsum("ij,ij->i", raycast.hit_normals(solids, index, points),
                                      directions))
-    keep = rng.random(len(points)) >= dropout + 0.3 * (1 - cos_incidence) ** 2
+    keep = rng.random(len(points)) >= dropout + 0.15 * (1 - cos_incidence) ** 2
     noisy = distance + rng.normal(0, range_noise_m, len(distance))
     points = (origin + noisy[:, None] * directions)[keep]
     return points[inside_box(points, box_3d, margin_m)]
+
+
+def scan(solids, lasers, box_3d, rng, margin_m, range_noise_m=0.02, dropout=0.03):
+    """LiDAR points [n, 3] (vehicle frame, m) of every laser inside box_3d [7] grown by
+    margin_m. solids: everything the lasers can hit; lasers: the rig's laser dicts by name
+    (beam_inclinations rad lowest first, or beam_inclination_min/max; extrinsic [4, 4]
+    laser -> vehicle)."""
+    return np.concatenate([scan_laser(solids, lasers[name], name, box_3d, rng, margin_m,
+                                      range_noise_m, dropout) for name in LASERS])

@@ -105,8 +105,10 @@ def render_crop(scene, calibration, metadata, crop_box, size_px, rng, supersampl
 
 def _camera_response(colour, rng):
     """Exposure, white balance, defocus / motion blur and noise; linear -> sRGB-like uint8."""
-    gain = rng.uniform(0.8, 1.3) * np.exp(rng.normal(0, 0.05, 3))
-    image = np.clip(colour * gain, 0.0, 1.0) ** (1 / rng.uniform(1.0, 1.3))
+    # Auto exposure towards a random mean level, a white balance error, a gamma.
+    target = rng.uniform(0.3, 0.55)
+    gain = np.clip(target / max(colour.mean(), 1e-3), 0.6, 3.0) * np.exp(rng.normal(0, 0.05, 3))
+    image = np.clip(colour * gain, 0.0, 1.0) ** (1 / rng.uniform(1.0, 1.25))
     sigma = rng.uniform(0.0, 1.0) ** 2 * 1.4
     if sigma > 0.2:
         image = ndimage.gaussian_filter(image, (sigma, sigma, 0))

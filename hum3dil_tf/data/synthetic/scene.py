@@ -167,9 +167,30 @@ def _clear_of(position, radius, keep_out):
     return all(np.linalg.norm(position[:2] - c[:2]) > radius + r for c, r in keep_out)
 
 
-def sample_scene(rng, person, camera_centre, ground_z, occluder_prob=0.25, clutter_prob=0.35):
-    """The scene around a placed pedestrian (body.Body in the vehicle frame) seen from
-    camera_centre [3]."""
+def _blocks_view(solids, sensors, targets):
+    """Whether any solid cuts a line of sight from a sensor [3] to a target [3]."""
+    for sensor in sensors:
+        offset = targets - sensor
+        distance = np.linalg.norm(offset, axis=-1)
+        directions = offset / distance[:, None]
+        origins = np.broadcast_to(sensor, offset.shape)
+        if any(np.any(s.intersect(origins, directions) < distance) for s in solids):
+            return True
+    return False
+
+
+def _too_close(box, points, margin_m):
+    """Whether any point [3] is within margin_m of the box (in its local frame)."""
+    return any(np.all(np.abs(box.to_local(p[None])[0]) <= box.half_size_m + margin_m)
+               for p in points)
+
+
+def sample_scene(rng, person, sensors, ground_z, occluder_prob=0.25, clutter_prob=0.35):
+    """The scene around a placed pedestrian (body.Body in the vehicle frame) seen from the
+    sensors [k, 3] (the camera's centre first, then the LiDAR's): background objects never cut
+    the lines of sight to the person; an occluder (with occluder_prob) does, partly."""
+    sensors = np.asarray(sensors)
+    camera_centre = sensors[0]
     lo, hi = person.extent()
     centre = (lo + hi) / 2
     person_radius = np.linalg.norm(hi[:2] - lo[:2]) / 2
@@ -178,16 +199,25 @@ def sample_scene(rng, person, camera_centre, ground_z, occluder_prob=0.25, clutt
     distance = np.linalg.norm(to_person)
     view_dir = to_person / distance
     side_dir = np.array([-view_dir[1], view_dir[0], 0.0])
+    points = person.points
+    targets = np.stack([points["head_center"], (points["left_hip"] + points["right_hip"]) / 2,
+                        (points["left_ankle"] + points["right_ankle"]) / 2])
     keep_out = [(centre, person_radius + 0.15), (camera_centre, 1.5), (np.zeros(3), 3.0)]
     others = [_ground(rng, ground_z)]
+
+    def add_background(solids):
+        if not _blocks_view(solids, sensors, targets):
+            others.extend(solids)
+
     for _ in range(rng.integers(1, 4)):
-        others.append(_building(rng, centre, view_dir, ground_z))
+        building = _building(rng, centre, view_dir, ground_z)
+        if not _too_close(building, np.concatenate([[centre], sensors]), 2.0):
+            add_background([building])
     if person.seat_height_m is not None:
         seat_top = person.seat_height_m
-        hips = (person.points["left_hip"] + person.points["right_hip"]) / 2
-        forward = person.points["nose"] - person.points["head_center"]
-        yaw = np.arctan2(forward[1], forward[0])
-        axes = _yaw_axes(yaw)
+        hips = (points["left_hip"] + points["right_hip"]) / 2
+        forward = points["nose"] - points["head_center"]
+        axes = _yaw_axes(np.arctan2(forward[1], forward[0]))
         half = np.array([0.24, 0.3, (seat_top - ground_z) / 2])
         seat_centre = hips + axes[:, 0] * 0.06
         seat_centre[2] = ground_z + half[2]
@@ -205,12 +235,12 @@ def sample_scene(rng, person, camera_centre, ground_z, occluder_prob=0.25, clutt
     for _ in range(rng.integers(0, 3)):
         p = place(3.0, 4.0, 25.0, 12.0)
         if p is not None:
-            others += _tree(rng, p, ground_z)
+            add_background(_tree(rng, p, ground_z))
     for _ in range(rng.integers(0, 3)):
         p = place(2.6, -3.0, 12.0, 8.0)
         if p is not None:
-            others.append(_car(rng, p, np.arctan2(side_dir[1], side_dir[0]) + rng.normal(0, 0.2),
-                               ground_z))
+            add_background([_car(rng, p, np.arctan2(side_dir[1], side_dir[0])
+                                 + rng.normal(0, 0.2), ground_z)])
     if rng.random() < clutter_prob:
         p = place(0.5, -1.5, 1.5, 1.8)
         if p is not None:
@@ -218,7 +248,7 @@ def sample_scene(rng, person, camera_centre, ground_z, occluder_prob=0.25, clutt
     if rng.random() < 0.3:
         p = place(0.6, 1.0, 12.0, 6.0)
         if p is not None:
-            others += _person(rng, p, ground_z)
+            add_background(_person(rng, p, ground_z))
     if rng.random() < occluder_prob:
         # Between the camera and the person, offset sideways so that it hides part of them.
         kind = rng.choice(["car", "street", "person"], p=[0.35, 0.4, 0.25])

@@ -73,12 +73,15 @@ def _inspect(args):
 
 def main(argv=None):
     args, rest = _parser().parse_known_args(argv)
-    if args.command == "convert":
-        _convert(args, rest)
-    else:
-        if rest:
+    try:
+        if args.command == "convert":
+            _convert(args, rest)
+        elif rest:
             raise SystemExit(f"unknown arguments: {rest}")
-        _inspect(args)
+        else:
+            _inspect(args)
+    except (ValueError, FileNotFoundError, FileExistsError) as error:  # paths or flags, not data
+        raise SystemExit(f"error: {error}") from error
 
 
 if __name__ == "__main__":

@@ -50,6 +50,7 @@ def _summary(result):
 def write_beam(data_format, inputs, output_dir, options, pipeline_args, wod_split=None):
     """Converts inputs into output_dir with a Beam pipeline; returns the Summary."""
     units = convert.list_units(data_format, inputs, wod_split)
+    convert.check_output(output_dir)
     pipeline = beam.Pipeline(options=PipelineOptions(pipeline_args))
     outputs = (pipeline
                | "Units" >> beam.Create(units)

@@ -67,6 +67,15 @@ def list_units(data_format, inputs, wod_split=None):
     return units
 
 
+def check_output(output_dir):
+    """Raises FileExistsError when output_dir already holds shards (stale shards would mix
+    with the new ones)."""
+    for split in schema.SPLITS:
+        if schema.split_files(output_dir, split):
+            raise FileExistsError(f"{output_dir}/{split} already holds shards; convert into an "
+                                  "empty folder")
+
+
 def unit_outcomes(unit, options) -> Iterator[examples.Outcome]:
     """The outcomes of every pedestrian label of one unit."""
     if unit.format == "v1":
@@ -150,6 +159,7 @@ def write_local(data_format, inputs, output_dir, options, wod_split=None, num_sh
     """Converts inputs into output_dir in this process; returns the Summary. Corrupt input is
     reported on stderr with its name as it is met."""
     units = list_units(data_format, inputs, wod_split)
+    check_output(output_dir)
     writers = {split: _ShardWriter(os.path.join(output_dir, split), split, num_shards)
                for split in schema.SPLITS}
     summary = Summary()

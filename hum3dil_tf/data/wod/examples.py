@@ -127,7 +127,8 @@ def keypoint_arrays(types, locations, occluded, order):
     type ids of LASER_TYPE_IDS or CAMERA_TYPE_IDS. Types outside the order are left out."""
     locations = np.asarray(locations, np.float64)
     if locations.ndim != 2 or len(locations) != len(types):
-        raise CorruptError(f"keypoints: {len(types)} types for locations of shape {locations.shape}")
+        raise CorruptError(
+            f"keypoints: {len(types)} types for locations of shape {locations.shape}")
     out = np.zeros((keypoints.NUM_JOINTS, locations.shape[1]))
     visibility = np.zeros(keypoints.NUM_JOINTS, np.int64)
     index = {type_id: i for i, type_id in enumerate(order)}

@@ -102,7 +102,8 @@ def range_image_points(range_m, extrinsic, inclinations, pixel_pose=None, frame_
     if pixel_pose is None:
         return vehicle
     if frame_pose is None:
-        raise ValueError("frame_pose: needed with pixel_pose to return to the frame's vehicle frame")
+        raise ValueError("frame_pose: needed with pixel_pose, to return to the frame's vehicle "
+                         "frame")
     pixel_pose = np.asarray(pixel_pose, np.float64)
     if pixel_pose.shape != (height, width, 4, 4):
         raise ValueError(

@@ -29,6 +29,8 @@ def list_files(path):
     """The tfrecord files of path: the file itself, or the sorted *.tfrecord of a folder."""
     if tf.io.gfile.isdir(path):
         return sorted(tf.io.gfile.glob(f"{path.rstrip('/')}/*.tfrecord"))
+    if not tf.io.gfile.exists(path):
+        raise FileNotFoundError(f"{path}: no such file or folder")
     return [path]
 
 

@@ -35,7 +35,6 @@ COMPONENTS = (
     "vehicle_pose", "lidar_box", "camera_box", "lidar_hkp", "camera_hkp",
     "camera_to_lidar_box_association")
 LASER_IDS = {"TOP": 1, "FRONT": 2, "SIDE_LEFT": 3, "SIDE_RIGHT": 4, "REAR": 5}
-LASER_TOP = LASER_IDS["TOP"]
 
 SEGMENT = "key.segment_context_name"
 TIME = "key.frame_timestamp_micros"
@@ -74,6 +73,17 @@ _INTRINSIC = ("f_u", "f_v", "c_u", "c_v", "k1", "k2", "p1", "p2", "k3")
 _VELOCITY = tuple(f"{_IMAGE}.velocity.linear_velocity.{a}" for a in _XYZ) + tuple(
     f"{_IMAGE}.velocity.angular_velocity.{a}" for a in _XYZ)
 _SHUTTER = f"{_IMAGE}.rolling_shutter_params"
+_SHUTTER_FIELDS = ("shutter", "camera_trigger_time", "camera_readout_done_time")
+_CAMERA_IMAGE_COLUMNS = [CAMERA, f"{_IMAGE}.image", f"{_IMAGE}.pose.transform",
+                         f"{_IMAGE}.pose_timestamp", *_VELOCITY] + [
+    f"{_SHUTTER}.{k}" for k in _SHUTTER_FIELDS]
+_CAMERA_CALIBRATION_COLUMNS = [CAMERA, f"{_CALIB}.extrinsic.transform", f"{_CALIB}.width",
+                               f"{_CALIB}.height", f"{_CALIB}.rolling_shutter_direction"] + [
+    f"{_CALIB}.intrinsic.{k}" for k in _INTRINSIC]
+_INCLINATIONS = f"{_LIDAR_CALIB}.beam_inclination.values"
+_LIDAR_CALIBRATION_COLUMNS = [LASER, f"{_LIDAR_CALIB}.extrinsic.transform",
+                              f"{_LIDAR_CALIB}.beam_inclination.min",
+                              f"{_LIDAR_CALIB}.beam_inclination.max", _INCLINATIONS]
 
 
 def _filesystem(path):
@@ -110,11 +120,12 @@ def _value(row, column):
     return value
 
 
-def _floats(row, column, size=None):
+def _transform(row, column):
+    """A 4x4 row-major transform cell."""
     values = np.asarray(_value(row, column), np.float64).reshape(-1)
-    if size is not None and values.size != size:
-        raise CorruptError(f"{column}: expected {size} values, got {values.size}")
-    return values
+    if values.size != 16:
+        raise CorruptError(f"{column}: expected 16 values, got {values.size}")
+    return values.reshape(4, 4)
 
 
 def _list(row, column):
@@ -130,6 +141,8 @@ class ComponentFile:
         self.path = path
         try:
             self.file = pq.ParquetFile(filesystem.open_input_file(path))
+        except FileNotFoundError as error:
+            raise CorruptError(f"{path}: missing") from error
         except (OSError, pa.ArrowException) as error:
             raise CorruptError(f"{path}: not a readable parquet file: {error}") from error
         self.columns = set(self.file.schema_arrow.names)
@@ -247,44 +260,48 @@ class Segment:
                 for key, row in keypoint_rows.items() if _list(row, f"{prefix}.type")]
 
     def calibrations(self):
-        """({camera: calibration dict}, {laser: (extrinsic, row inclinations spec)},
+        """({camera: calibration dict}, {laser: (extrinsic, inclination values, min, max)},
         {timestamp: frame pose [4, 4]})."""
         cameras = {}
-        for row in self.files["camera_calibration"].rows([CAMERA, f"{_CALIB}.extrinsic.transform",
-                f"{_CALIB}.width", f"{_CALIB}.height", f"{_CALIB}.rolling_shutter_direction"] + [
-                f"{_CALIB}.intrinsic.{k}" for k in _INTRINSIC]):
+        for row in self.files["camera_calibration"].rows(_CAMERA_CALIBRATION_COLUMNS):
             cameras[_camera_name(row.get(CAMERA))] = {
-                "intrinsic": np.array([_value(row, f"{_CALIB}.intrinsic.{k}") for k in _INTRINSIC],
-                                      np.float64),
-                "extrinsic": _floats(row, f"{_CALIB}.extrinsic.transform", 16).reshape(4, 4),
+                "intrinsic": np.array([_value(row, f"{_CALIB}.intrinsic.{k}")
+                                       for k in _INTRINSIC], np.float64),
+                "extrinsic": _transform(row, f"{_CALIB}.extrinsic.transform"),
                 "width": int(_value(row, f"{_CALIB}.width")),
                 "height": int(_value(row, f"{_CALIB}.height")),
                 "rolling_shutter_direction": int(
                     _value(row, f"{_CALIB}.rolling_shutter_direction"))}
         lasers = {}
-        for row in self.files["lidar_calibration"].rows([LASER, f"{_LIDAR_CALIB}.extrinsic.transform",
-                f"{_LIDAR_CALIB}.beam_inclination.min", f"{_LIDAR_CALIB}.beam_inclination.max",
-                f"{_LIDAR_CALIB}.beam_inclination.values"],
-                optional=[f"{_LIDAR_CALIB}.beam_inclination.values"]):
+        for row in self.files["lidar_calibration"].rows(
+                _LIDAR_CALIBRATION_COLUMNS, optional=[_INCLINATIONS]):
             lasers[_laser_name(row.get(LASER))] = (
-                _floats(row, f"{_LIDAR_CALIB}.extrinsic.transform", 16).reshape(4, 4),
-                _list(row, f"{_LIDAR_CALIB}.beam_inclination.values"),
-                row.get(f"{_LIDAR_CALIB}.beam_inclination.min"),
+                _transform(row, f"{_LIDAR_CALIB}.extrinsic.transform"),
+                _list(row, _INCLINATIONS), row.get(f"{_LIDAR_CALIB}.beam_inclination.min"),
                 row.get(f"{_LIDAR_CALIB}.beam_inclination.max"))
-        poses = {_value(row, TIME): _floats(row, VEHICLE_POSE, 16).reshape(4, 4)
+        poses = {_value(row, TIME): _transform(row, VEHICLE_POSE)
                  for row in self.files["vehicle_pose"].rows([TIME, VEHICLE_POSE])}
         return cameras, lasers, poses
 
     def sensors(self, timestamp, cameras, lasers, poses):
-        """The Sensors of one frame."""
+        """The Sensors of one frame; CorruptError when something does not decode."""
         if timestamp not in poses:
             raise CorruptError(f"{self.files['vehicle_pose'].path}: no pose for frame {timestamp}")
-        frame_pose = poses[timestamp]
-        pixel_poses = {}
+        try:
+            return Sensors(poses[timestamp], self._points(timestamp, lasers, poses[timestamp]),
+                           self._views(timestamp, cameras))
+        except CorruptError:
+            raise
+        except ValueError as error:
+            raise CorruptError(str(error)) from error
+
+    def _points(self, timestamp, lasers, frame_pose):
+        """[N, 3] first-return points of every laser, the frame's vehicle frame."""
         table = self.files["lidar_pose"].read([LASER, POSE_VALUES, POSE_SHAPE], timestamp)
-        for i in range(table.num_rows):
-            pose = _matrix_cell(table, POSE_VALUES, POSE_SHAPE, i)
-            pixel_poses[_laser_name(table[LASER][i].as_py())] = range_image.pose_matrices(pose)
+        pixel_poses = {
+            _laser_name(table[LASER][i].as_py()):
+                range_image.pose_matrices(_matrix_cell(table, POSE_VALUES, POSE_SHAPE, i))
+            for i in range(table.num_rows)}
         points = [np.zeros((0, 3))]
         table = self.files["lidar"].read([LASER, RANGE_VALUES, RANGE_SHAPE], timestamp)
         for i in range(table.num_rows):
@@ -293,29 +310,24 @@ class Segment:
                 raise CorruptError(f"laser {name} has a range image but no calibration")
             extrinsic, values, low, high = lasers[name]
             image = _matrix_cell(table, RANGE_VALUES, RANGE_SHAPE, i)
-            try:
-                inclinations = range_image.row_inclinations(image.shape[0], values, low, high)
-                points.append(range_image.range_image_points(
-                    image[..., 0], extrinsic, inclinations,
-                    pixel_poses.get(name) if name == LASER_TOP else None, frame_pose))
-            except ValueError as error:
-                raise CorruptError(f"laser {name}: {error}") from error
+            inclinations = range_image.row_inclinations(image.shape[0], values, low, high)
+            points.append(range_image.range_image_points(
+                image[..., 0], extrinsic, inclinations, pixel_poses.get(name), frame_pose))
+        return np.concatenate(points)
+
+    def _views(self, timestamp, cameras):
+        """{camera: CameraView} of one frame."""
         views = {}
-        for row in self.files["camera_image"].rows([CAMERA, f"{_IMAGE}.image",
-                f"{_IMAGE}.pose.transform", f"{_IMAGE}.pose_timestamp", f"{_SHUTTER}.shutter",
-                f"{_SHUTTER}.camera_trigger_time", f"{_SHUTTER}.camera_readout_done_time"] + list(
-                _VELOCITY), timestamp):
+        for row in self.files["camera_image"].rows(_CAMERA_IMAGE_COLUMNS, timestamp):
             name = _camera_name(row.get(CAMERA))
             if name not in cameras:
                 raise CorruptError(f"camera {name} has an image but no calibration")
             views[name] = CameraView(_value(row, f"{_IMAGE}.image"), cameras[name], {
-                "pose": _floats(row, f"{_IMAGE}.pose.transform", 16).reshape(4, 4),
+                "pose": _transform(row, f"{_IMAGE}.pose.transform"),
                 "velocity": np.array([_value(row, c) for c in _VELOCITY], np.float64),
                 "pose_timestamp": _value(row, f"{_IMAGE}.pose_timestamp"),
-                "shutter": _value(row, f"{_SHUTTER}.shutter"),
-                "camera_trigger_time": _value(row, f"{_SHUTTER}.camera_trigger_time"),
-                "camera_readout_done_time": _value(row, f"{_SHUTTER}.camera_readout_done_time")})
-        return Sensors(frame_pose, np.concatenate(points), views)
+                **{k: _value(row, f"{_SHUTTER}.{k}") for k in _SHUTTER_FIELDS}})
+        return views
 
 
 def _laser_key(row):

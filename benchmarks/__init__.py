@@ -1,0 +1,1 @@
+"""Benchmarks: figures to report (rates, statistics), not pass/fail tests."""

@@ -1,0 +1,81 @@
+"""Benchmark of the synthetic generator: examples/s on both cores, and LiDAR points per
+pedestrian by distance (WOD: about 384 on average, at a mean distance of about 14.5 m).
+
+python -m benchmarks.synthetic [--num N] [--workers 2] [--seed S] [--json PATH]
+
+The rate counts the examples made and serialized (not written to disk): "total" includes
+starting the worker processes (TensorFlow import, tracing), "steady" starts at the first
+example. Distance is the horizontal distance from the TOP LiDAR to the 3D box centre.
+"""
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from hum3dil_tf import rig as rig_lib
+from hum3dil_tf.data import schema
+from hum3dil_tf.data.synthetic import generator
+
+DISTANCE_BINS_M = (2, 5, 10, 15, 20, 30, 45)
+
+
+def measure(num_examples, workers, seed):
+    """Rates (examples/s) and the examples' (distance_m [n], points [n])."""
+    config = generator.SyntheticConfig()
+    specs = generator.plan(num_examples, seed, config)
+    start = time.perf_counter()
+    serialized, first = [], None
+    for record in generator.serialized_examples(specs, seed, config, workers):
+        serialized.append(record)
+        first = first or time.perf_counter()
+    end = time.perf_counter()
+    laser_xy = rig_lib.load_rig()["lasers"]["TOP"]["extrinsic"][:2, 3]
+    distances, points = [], []
+    for record in serialized:
+        example = schema.parse_example(record)
+        distances.append(np.linalg.norm(example["box/3d"].numpy()[:2] - laser_xy))
+        points.append(int(example["lidar/points"].shape[0]))
+    rates = {"total": num_examples / (end - start),
+             "steady": (num_examples - 1) / (end - first) if num_examples > 1 else float("nan")}
+    return rates, np.array(distances), np.array(points)
+
+
+def summarize(rates, distances, points, workers):
+    bins = []
+    for low, high in zip(DISTANCE_BINS_M[:-1], DISTANCE_BINS_M[1:]):
+        inside = (distances >= low) & (distances < high)
+        bins.append({"from_m": low, "to_m": high, "examples": int(inside.sum()),
+                     "mean_points": float(points[inside].mean()) if inside.any() else None})
+    return {"workers": workers, "examples": int(len(points)),
+            "examples_per_s_total": rates["total"], "examples_per_s_steady": rates["steady"],
+            "mean_points": float(points.mean()), "mean_distance_m": float(distances.mean()),
+            "zero_point_fraction": float(np.mean(points == 0)), "by_distance": bins}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.synthetic")
+    parser.add_argument("--num", type=int, default=1000, help="examples to make")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", help="also write the figures to this JSON file")
+    args = parser.parse_args(argv)
+    summary = summarize(*measure(args.num, args.workers, args.seed), args.workers)
+    print(f"{summary['examples']} examples, {args.workers} workers: "
+          f"{summary['examples_per_s_total']:.1f} examples/s in all, "
+          f"{summary['examples_per_s_steady']:.1f} examples/s after start-up")
+    print(f"mean points per pedestrian {summary['mean_points']:.0f} (WOD: ~384) at a mean "
+          f"distance of {summary['mean_distance_m']:.1f} m (WOD: ~14.5 m); "
+          f"{100 * summary['zero_point_fraction']:.1f}% with no point")
+    print("distance (m)   examples   mean points")
+    for b in summary["by_distance"]:
+        mean = "-" if b["mean_points"] is None else f"{b['mean_points']:.0f}"
+        print(f"{b['from_m']:>4}-{b['to_m']:<4}     {b['examples']:>8}   {mean:>11}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(summary, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

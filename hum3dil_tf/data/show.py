@@ -1,0 +1,148 @@
+"""CLI: python -m hum3dil_tf.data.show DIR [--split val] [--n 16] [--out samples.png]
+
+Draws a grid of examples of a dataset folder (any source: synthetic or converted WOD), four
+panels an example: the crop; the crop with the LiDAR points projected by the camera model
+(`hum3dil_tf.camera.project_points`), coloured by depth; the labelled 2D keypoints with the
+skeleton (filled: visible, hollow: occluded; red: the person's left, blue: right); and a 3D view
+of the points and the 3D keypoints in the box frame, seen from the camera's side.
+"""
+
+import argparse
+import math
+
+import numpy as np
+import tensorflow as tf
+from matplotlib.figure import Figure
+
+from hum3dil_tf import camera, keypoints
+from hum3dil_tf.data import schema
+
+PANEL_IN = 1.9
+_LEFT, _RIGHT, _CENTRE = "tab:red", "tab:blue", "tab:green"
+
+
+def _joint_colours(names):
+    return [_LEFT if n.startswith("left") else _RIGHT if n.startswith("right") else _CENTRE
+            for n in names]
+
+
+def load_examples(root, split, count):
+    """The first `count` parsed examples of root/split, as dicts of NumPy values."""
+    files = schema.split_files(root, split)
+    if not files:
+        raise FileNotFoundError(f"{root}/{split}: no *.tfrecord shards")
+    records = tf.data.TFRecordDataset(files).take(count)
+    return [{k: v.numpy() for k, v in schema.parse_example(r).items()} for r in records]
+
+
+def _calibration_and_metadata(example):
+    timing = example["camera/timing"]
+    calibration = {
+        "intrinsic": example["camera/intrinsic"],
+        "extrinsic": example["camera/extrinsic"].reshape(4, 4),
+        "width": float(example["camera/width"]),
+        "height": float(example["camera/height"]),
+        "rolling_shutter_direction": float(example["camera/rolling_shutter_direction"]),
+    }
+    metadata = {
+        "pose": example["camera/pose"].reshape(4, 4), "velocity": example["camera/velocity"],
+        "pose_timestamp": timing[0], "shutter": timing[1], "camera_trigger_time": timing[2],
+        "camera_readout_done_time": timing[3], "frame_pose": example["frame/pose"].reshape(4, 4),
+    }
+    return calibration, metadata
+
+
+def _to_crop(uv_px, crop_box, image_size):
+    """Full-image pixels [n, 2] -> pixels of the stored crop image (width, height)."""
+    scale = np.array(image_size) / (crop_box[2:] - crop_box[:2])
+    return (uv_px - crop_box[:2]) * scale
+
+
+def _box_frame(points, box_3d):
+    c, s = np.cos(box_3d[6]), np.sin(box_3d[6])
+    rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return (points - box_3d[:3]) @ rotation
+
+
+def _draw_skeleton_2d(axes, uv, visibility):
+    for a, b in keypoints.SKELETON_EDGES:
+        if visibility[a] and visibility[b]:
+            axes.plot(uv[[a, b], 0], uv[[a, b], 1], color="yellow", linewidth=1.0)
+    for uv_j, vis, colour in zip(uv, visibility, _joint_colours(keypoints.CAMERA_NAMES)):
+        if vis:
+            face = colour if vis == keypoints.VISIBLE else "none"
+            axes.scatter(*uv_j, s=14, facecolors=face, edgecolors=colour, linewidths=1.0)
+
+
+def _draw_3d(axes, example, calibration):
+    box = example["box/3d"]
+    points = _box_frame(example["lidar/points"], box)
+    axes.scatter(points[:, 0], points[:, 1], points[:, 2], s=1, c=points[:, 2], cmap="viridis")
+    visibility = example["keypoints/3d_visibility"]
+    if visibility.any():
+        joints = _box_frame(example["keypoints/3d"].reshape(14, 3), box)
+        for a, b in keypoints.SKELETON_EDGES:
+            if visibility[a] and visibility[b]:
+                axes.plot(*joints[[a, b]].T, color="black", linewidth=1.2)
+        colours = _joint_colours(keypoints.LASER_NAMES)
+        labelled = visibility > 0
+        axes.scatter(*joints[labelled].T, s=8, c=np.array(colours)[labelled])
+    camera_box = _box_frame(calibration["extrinsic"][None, :3, 3], box)[0]
+    axes.view_init(elev=10, azim=np.degrees(np.arctan2(camera_box[1], camera_box[0])))
+    half = max(box[3:6]) / 2
+    axes.set(xlim=(-half, half), ylim=(-half, half), zlim=(-half, half))
+    axes.set_box_aspect((1, 1, 1), zoom=1.4)
+    axes.set_axis_off()
+
+
+def draw(examples, path):
+    """Writes the grid figure of examples (parsed, NumPy) to path."""
+    blocks_per_row = 2 if len(examples) > 4 else 1
+    rows = math.ceil(len(examples) / blocks_per_row)
+    figure = Figure(figsize=(PANEL_IN * 4 * blocks_per_row, PANEL_IN * 1.6 * rows))
+    grid = figure.add_gridspec(rows, 4 * blocks_per_row, wspace=0.05, hspace=0.1)
+    for i, example in enumerate(examples):
+        row, col = divmod(i, blocks_per_row)
+        image = tf.io.decode_jpeg(example["image/encoded"]).numpy()
+        size = (image.shape[1], image.shape[0])
+        crop = example["image/crop_box"]
+        calibration, metadata = _calibration_and_metadata(example)
+        panels = [figure.add_subplot(grid[row, 4 * col + k]) for k in range(3)]
+        for axes in panels:
+            axes.imshow(image)
+            axes.set_axis_off()
+        panels[0].set_title(example["id"].decode().split("/")[-1], fontsize=6)
+        points = example["lidar/points"]
+        if len(points):
+            uv, depth, valid = (t.numpy() for t in camera.project_points(
+                points.astype(np.float64), calibration, metadata))
+            uv = _to_crop(uv[valid], crop, size)
+            panels[1].scatter(uv[:, 0], uv[:, 1], s=1.5, c=depth[valid], cmap="turbo")
+        panels[1].set_title(f"{len(points)} points", fontsize=6)
+        _draw_skeleton_2d(panels[2], _to_crop(example["keypoints/2d"].reshape(14, 2), crop, size),
+                          example["keypoints/2d_visibility"])
+        for axes in panels[1:]:
+            axes.set_xlim(0, size[0])
+            axes.set_ylim(size[1], 0)
+        distance = np.linalg.norm(example["box/3d"][:2])
+        panels[2].set_title(f"{distance:.1f} m", fontsize=6)
+        _draw_3d(figure.add_subplot(grid[row, 4 * col + 3], projection="3d"), example, calibration)
+    figure.savefig(path, dpi=110, bbox_inches="tight")
+    return path
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="python -m hum3dil_tf.data.show",
+                                     description="Draws a grid of dataset examples.")
+    parser.add_argument("root", help="dataset folder (with train/, val/, test/)")
+    parser.add_argument("--split", default="val", choices=schema.SPLITS)
+    parser.add_argument("--n", type=int, default=16, help="number of examples")
+    parser.add_argument("--out", default="samples.png", help="PNG to write")
+    args = parser.parse_args(argv)
+    if args.n < 1:
+        parser.error(f"--n: expected >= 1, got {args.n}")
+    print(draw(load_examples(args.root, args.split, args.n), args.out))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,42 @@
+"""CLI: python -m hum3dil_tf.data.synthetic --out DIR --num N --seed S [--workers 2] ..."""
+
+import argparse
+import dataclasses
+
+from hum3dil_tf.data.synthetic import generator
+
+
+def main(argv=None):
+    defaults = generator.SyntheticConfig()
+    parser = argparse.ArgumentParser(
+        prog="python -m hum3dil_tf.data.synthetic",
+        description="Writes a synthetic Waymo-like pedestrian dataset: DIR/train, DIR/val, "
+                    "DIR/test (sharded TFRecords) and DIR/dataset.json.")
+    parser.add_argument("--out", required=True, help="dataset folder to write")
+    parser.add_argument("--num", type=int, required=True, help="number of examples in all")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    parser.add_argument("--val-frac", type=float, default=defaults.val_frac)
+    parser.add_argument("--test-frac", type=float, default=defaults.test_frac)
+    parser.add_argument("--examples-per-subject", type=int, default=defaults.examples_per_subject)
+    parser.add_argument("--examples-per-shard", type=int, default=defaults.examples_per_shard)
+    parser.add_argument("--max-crop-side-px", type=int, default=defaults.max_crop_side_px)
+    parser.add_argument("--train-mix", type=float, nargs=3, default=defaults.train_mix,
+                        metavar=("2D", "3D", "BOTH"),
+                        help="relative counts of train examples with 2D only, 3D only and both "
+                             "label sets (default: WHKP's 140211 4817 4655)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    config = dataclasses.replace(
+        defaults, val_frac=args.val_frac, test_frac=args.test_frac,
+        examples_per_subject=args.examples_per_subject,
+        examples_per_shard=args.examples_per_shard, max_crop_side_px=args.max_crop_side_px,
+        train_mix=tuple(args.train_mix))
+    info = generator.generate_dataset(args.out, args.num, args.seed, args.workers, config,
+                                      progress=not args.no_progress)
+    for split, counts in info["counts"].items():
+        print(f"{split}: {counts}")
+
+
+if __name__ == "__main__":
+    main()

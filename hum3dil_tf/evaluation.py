@@ -1,0 +1,190 @@
+"""Evaluation of a trained HUM3DIL model on a split: predictions, Waymo's metrics, report.
+
+`predict_split` runs the model over one ordered pass of a split and returns per-example
+arrays (the keys of the --predictions .npz); `metrics.summarize` turns them into numbers;
+`write_report` draws the paper's analysis figures and a Markdown page.
+"""
+
+import json
+import os
+
+import keras
+import numpy as np
+import tensorflow as tf
+
+from hum3dil_tf import camera, geometry, metrics, plots
+from hum3dil_tf.data import pipeline, schema
+from hum3dil_tf.model import HUM3DIL, INPUT_KEYS
+from hum3dil_tf.rig import load_rig
+
+CM_PER_M = 100.0
+GALLERY_ROWS = 6
+
+
+class EvaluationError(Exception):
+    """A user-facing problem (missing checkpoint, empty split, config mismatch)."""
+
+
+def load_checkpoint(path):
+    """A HUM3DIL model from a .keras file; EvaluationError when it is missing or not ours."""
+    if not os.path.exists(path):
+        raise EvaluationError(f"checkpoint {path}: no such file")
+    try:
+        model = keras.saving.load_model(path, compile=False)
+    except Exception as error:  # Keras raises several types for a foreign or broken file
+        raise EvaluationError(f"checkpoint {path}: cannot be loaded as a HUM3DIL model "
+                              f"({type(error).__name__}: {error})") from error
+    if not isinstance(model, HUM3DIL):
+        raise EvaluationError(f"checkpoint {path}: holds a {type(model).__name__}, "
+                              "not a HUM3DIL model")
+    return model
+
+
+def predict_split(model, data_dir, split, batch_size=32):
+    """Per-example arrays over one ordered pass of `split` (N examples):
+
+    id [N] str; keypoints_3d_pred, keypoints_3d [N,14,3] (vehicle frame, m);
+    keypoints_3d_visibility, keypoints_2d_visibility [N,14]; keypoints_2d_pred,
+    keypoints_2d [N,14,2] (full-image px); box_3d [N,7]; box_2d [N,4]; num_points [N];
+    crops [N,H,W,3] uint8 (the resized model input); points_crop_px [N,P,2] and
+    points_depth_m [N,P] (the sampled points projected into the resized crop, NaN where padded).
+    Raises EvaluationError when the split is missing or empty.
+    """
+    try:
+        dataset = pipeline.build_dataset(data_dir, split, model.config, batch_size,
+                                         training=False)
+    except FileNotFoundError as error:
+        raise EvaluationError(str(error)) from error
+    predict = tf.function(lambda x: model(x, training=False))
+    parts = []
+    for x, y in dataset:
+        out = predict({key: x[key] for key in INPUT_KEYS})
+        uv_px, depth_m, valid = camera.project_points(
+            geometry.box_to_vehicle(x["points_box"], x["box_3d"]),
+            {key: x[key] for key in camera.CALIBRATION_KEYS},
+            {key: x[key] for key in camera.IMAGE_METADATA_KEYS})
+        crop_px = _to_crop_px(uv_px, x["crop_box"], model.config)
+        shown = (x["points_mask"] > 0) & valid
+        parts.append({
+            "id": x["id"].numpy().astype(str),
+            "keypoints_3d_pred": out["keypoints_3d"].numpy(),
+            "keypoints_3d": geometry.box_to_vehicle(y["keypoints_3d_box"], x["box_3d"]).numpy(),
+            "keypoints_3d_visibility": y["keypoints_3d_visibility"].numpy(),
+            "keypoints_2d_pred": out["keypoints_2d"].numpy(),
+            "keypoints_2d": y["keypoints_2d"].numpy(),
+            "keypoints_2d_visibility": y["keypoints_2d_visibility"].numpy(),
+            "box_3d": x["box_3d"].numpy(), "box_2d": x["box_2d"].numpy(),
+            "num_points": x["num_points"].numpy(),
+            "crops": np.round(x["image"].numpy() * 255).astype(np.uint8),
+            "points_crop_px": np.where(shown[..., None], crop_px, np.nan),
+            "points_depth_m": np.where(shown, depth_m, np.nan),
+        })
+    if not parts:
+        raise EvaluationError(f"{data_dir}/{split}: the split holds no readable example")
+    return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+
+
+def _to_crop_px(uv_px, crop_box, config):
+    origin, size = crop_box[:, None, :2], crop_box[:, None, 2:] - crop_box[:, None, :2]
+    scale = tf.constant([config.crop_width_px, config.crop_height_px], tf.float32) / size
+    return ((uv_px - origin) * scale).numpy()
+
+
+def summarize(predictions):
+    """metrics.summarize over the arrays of predict_split."""
+    p = predictions
+    return metrics.summarize(p["keypoints_3d_pred"], p["keypoints_3d"],
+                             p["keypoints_3d_visibility"], p["box_3d"], p["keypoints_2d_pred"],
+                             p["keypoints_2d"], p["keypoints_2d_visibility"], p["box_2d"])
+
+
+PREDICTION_KEYS = ("id", "keypoints_3d_pred", "keypoints_3d", "keypoints_3d_visibility",
+                   "keypoints_2d_pred", "keypoints_2d", "keypoints_2d_visibility", "box_3d",
+                   "box_2d", "num_points")
+
+
+def save_predictions(path, predictions):
+    """Writes the PREDICTION_KEYS arrays to a .npz file."""
+    np.savez_compressed(path, **{key: predictions[key] for key in PREDICTION_KEYS})
+
+
+def format_table(summary):
+    """The metrics as a plain-text table."""
+    def number(value, unit=""):
+        return "n/a" if value is None else f"{value:.2f}{unit}"
+
+    rows = [("examples", str(summary["num_examples"])),
+            ("labelled 3D joints", str(summary["num_joints_3d"])),
+            ("labelled 2D joints", str(summary["num_joints_2d"])),
+            ("MPJPE 3D", number(summary["mpjpe_3d_cm"], " cm")),
+            ("MPJPE 2D", number(summary["mpjpe_2d_px"], " px")),
+            ("PEM 3D", number(summary["pem_3d_cm"], " cm")),
+            ("OKS AP 3D", number(summary["oks_ap_3d"]))]
+    for threshold, value in (summary["pck_3d"] or {}).items():
+        rows.append((f"PCK 3D @ {threshold}", number(value)))
+    width = max(len(name) for name, _ in rows)
+    return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
+
+
+def write_report(out_dir, predictions, summary, title):
+    """Figures (PNG) and report.md in out_dir; returns the report's path."""
+    os.makedirs(out_dir, exist_ok=True)
+    p = predictions
+    error_cm = CM_PER_M * metrics.per_example_mpjpe(
+        p["keypoints_3d_pred"], p["keypoints_3d"], p["keypoints_3d_visibility"])
+    labelled = ~np.ma.getmaskarray(error_cm)
+    lidar_origin_m = load_rig()["lasers"]["TOP"]["extrinsic"][:3, 3]
+    distance_m = np.linalg.norm(p["box_3d"][:, :3] - lidar_origin_m, axis=-1)
+    num_visible = (p["keypoints_3d_visibility"] == 2).sum(-1)
+    figures = {}
+    if labelled.any():
+        figures["error vs distance"] = plots.error_vs_distance(
+            os.path.join(out_dir, "error_vs_distance.png"), error_cm[labelled],
+            distance_m[labelled])
+        figures["error vs visible joints"] = plots.error_vs_visible_joints(
+            os.path.join(out_dir, "error_vs_visible_joints.png"), error_cm[labelled],
+            num_visible[labelled])
+    rows = np.flatnonzero(labelled)[:GALLERY_ROWS]
+    points = [pts[np.isfinite(pts[:, 0])] for pts in p["points_crop_px"]]
+    depths = [d[np.isfinite(d)] for d in p["points_depth_m"]]
+    figures["qualitative"] = plots.gallery(
+        os.path.join(out_dir, "gallery.png"), p["crops"][rows], [points[i] for i in rows],
+        p["keypoints_3d_pred"][rows], p["keypoints_3d"][rows],
+        p["keypoints_3d_visibility"][rows], points_depth_m=[depths[i] for i in rows],
+        titles=[str(p["id"][i]) for i in rows])
+    figures["failures (> 15 cm)"] = plots.failure_gallery(
+        os.path.join(out_dir, "failures.png"), error_cm, p["crops"], points,
+        p["keypoints_3d_pred"], p["keypoints_3d"], p["keypoints_3d_visibility"],
+        points_depth_m=depths, titles=[str(i) for i in p["id"]])
+    lines = [f"# {title}", "", "```", format_table(summary), "```", "",
+             "Per-joint MPJPE 3D (cm):", ""]
+    lines += [f"- {name}: {'n/a' if cm is None else f'{cm:.2f}'}"
+              for name, cm in summary["per_joint_mpjpe_3d_cm"].items()]
+    for caption, path in figures.items():
+        lines += ["", f"## {caption}", "", f"![{caption}]({os.path.basename(path)})"]
+    path = os.path.join(out_dir, "report.md")
+    with open(path, "w") as f:
+        f.write("\n".join(lines) + "\n")
+    return path
+
+
+def write_json(path, summary):
+    with open(path, "w") as f:
+        json.dump(summary, f, indent=1)
+
+
+def dataset_of_run(run_dir):
+    """The data folder recorded in RUN/config.json, or None."""
+    path = os.path.join(run_dir, "config.json")
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        return json.load(f).get("data")
+
+
+def check_dataset(data_dir):
+    """EvaluationError unless data_dir holds a dataset."""
+    try:
+        schema.read_dataset_info(data_dir)
+    except FileNotFoundError as error:
+        raise EvaluationError(str(error)) from error

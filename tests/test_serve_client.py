@@ -1,0 +1,178 @@
+"""The TF Serving client: requests built from dataset examples, fed through the exported
+SavedModel as TF Serving would, and a round trip through a local stand-in server."""
+
+import dataclasses
+import http.server
+import json
+import threading
+
+import keras
+import numpy as np
+import pytest
+import tensorflow as tf
+
+from hum3dil_tf import export, metrics, serve
+from hum3dil_tf.config import get_preset
+from hum3dil_tf.data import schema
+from hum3dil_tf.model import build_model
+from hum3dil_tf.serve import client
+
+TINY = dataclasses.replace(
+    get_preset("small"), crop_height_px=16, crop_width_px=8, max_points=32,
+    unet_filters=(4, 8), feature_dim=4, fourier_dim=8, embed_dim=16, num_layers=1,
+    num_heads=2, mlp_dim=16)
+NUM_EXAMPLES = 3
+
+
+def _example(row, index, rng):
+    """Schema values of one synthetic pedestrian from a serving row of serve.rig_rows."""
+    centre = row["box_3d"][:3]
+    return {
+        "id": f"segment/0/{index}/FRONT", "subject_id": f"person-{index}",
+        "image/encoded": tf.io.encode_jpeg(row["image"]).numpy(),
+        "image/crop_box": row["crop_box"], "camera/name": 1,
+        "camera/intrinsic": row["intrinsic"], "camera/extrinsic": row["extrinsic"].ravel(),
+        "camera/width": row["width"], "camera/height": row["height"],
+        "camera/rolling_shutter_direction": row["rolling_shutter_direction"],
+        "camera/pose": row["pose"].ravel(), "camera/velocity": row["velocity"],
+        "camera/timing": [row["pose_timestamp"], row["shutter"], row["camera_trigger_time"],
+                          row["camera_readout_done_time"]],
+        "frame/pose": row["frame_pose"].ravel(), "lidar/points": row["points_vehicle"].ravel(),
+        "box/3d": row["box_3d"], "box/2d": row["crop_box"],
+        "keypoints/3d": (centre + rng.uniform(-0.3, 0.3, (14, 3))).ravel(),
+        "keypoints/3d_visibility": rng.integers(0, 3, 14),
+        "keypoints/2d": rng.uniform(row["crop_box"][:2], row["crop_box"][2:], (14, 2)).ravel(),
+        "keypoints/2d_visibility": rng.integers(0, 3, 14),
+    }
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    """A dataset folder whose test split holds NUM_EXAMPLES examples, crops of one size;
+    example 1 has no LiDAR point."""
+    root = tmp_path_factory.mktemp("data")
+    rng = np.random.default_rng(0)
+    rows = serve.rig_rows(NUM_EXAMPLES, 20, image_size_px=(30, 14), seed=0)
+    rows[1] = dict(rows[1], points_vehicle=np.zeros((0, 3), np.float32), num_points=0)
+    (root / "test").mkdir()
+    with tf.io.TFRecordWriter(schema.shard_path(str(root / "test"), "test", 0, 1)) as writer:
+        for index, row in enumerate(rows):
+            writer.write(schema.encode_example(_example(row, index, rng)))
+    schema.write_dataset_info(str(root), {"source": "test", "counts": {"test": NUM_EXAMPLES}})
+    return str(root)
+
+
+@pytest.fixture(scope="module")
+def signature(tmp_path_factory):
+    keras.utils.set_random_seed(0)
+    model_dir = str(tmp_path_factory.mktemp("saved_models") / "hum3dil")
+    saved_model_dir = export.save_serving_model(build_model(TINY), model_dir)
+    loaded = tf.saved_model.load(saved_model_dir)
+    return loaded.signatures[serve.SIGNATURE_NAME]
+
+
+def _as_tf_serving_reads_it(request):
+    """Tensors of a row-format request, as TF Serving makes them: each input stacked over the
+    instances and converted to the signature's dtype."""
+    assert request["signature_name"] == serve.SIGNATURE_NAME
+    instances = json.loads(json.dumps(request))["instances"]
+    return {name: tf.constant(np.asarray([row[name] for row in instances],
+                                         spec.dtype.as_numpy_dtype))
+            for name, spec in serve.INPUT_SPECS.items()}
+
+
+def _rows(data_dir):
+    return [serve.inputs_from_example(e) for e in serve.read_examples(data_dir, "test")]
+
+
+def test_request_gives_the_answer_of_its_examples(data_dir, signature):
+    rows = _rows(data_dir)
+    assert len(rows) == NUM_EXAMPLES
+    served = signature(**_as_tf_serving_reads_it(client.build_request(rows)))
+    direct = signature(**{k: tf.constant(v) for k, v in serve.stack_rows(rows).items()})
+    one = signature(**_as_tf_serving_reads_it(client.build_request(rows[2:])))
+    for name in serve.OUTPUT_NAMES:
+        np.testing.assert_array_equal(served[name], direct[name])
+        np.testing.assert_allclose(one[name][0], served[name][2], rtol=1e-6, atol=1e-5)
+        assert np.isfinite(served[name]).all()
+
+
+def test_request_keeps_dtypes_counts_and_float64_poses(data_dir):
+    rows = _rows(data_dir)
+    request = client.build_request(rows)
+    tensors = _as_tf_serving_reads_it(request)
+    assert [instance["num_points"] for instance in request["instances"]] == [20, 0, 20]
+    assert tensors["points_vehicle"].shape == (NUM_EXAMPLES, 20, 3)
+    np.testing.assert_array_equal(tensors["image"][0], rows[0]["image"])
+    np.testing.assert_array_equal(tensors["pose"][2], rows[2]["pose"])  # exact through JSON
+
+
+def test_request_refuses_crops_of_different_sizes(data_dir):
+    rows = _rows(data_dir)
+    rows[0] = dict(rows[0], image=rows[0]["image"][:-1])
+    with pytest.raises(ValueError, match="image: every row of a batch needs the same crop size"):
+        client.build_request(rows)
+
+
+class _StandIn(http.server.BaseHTTPRequestHandler):
+    """Answers POST like TF Serving's REST predict API, with the SavedModel's signature."""
+
+    signature = None
+
+    def do_POST(self):
+        request = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
+        try:
+            outputs = self.signature(**_as_tf_serving_reads_it(request))
+            predictions = [{name: outputs[name][i].numpy().tolist() for name in outputs}
+                           for i in range(len(request["instances"]))]
+            status, body = 200, {"predictions": predictions}
+        except tf.errors.InvalidArgumentError as error:
+            status, body = 400, {"error": error.message}
+        self.send_response(status)
+        self.send_header("Content-Type", "application/json")
+        self.end_headers()
+        self.wfile.write(json.dumps(body).encode())
+
+    def log_message(self, *args):
+        pass
+
+
+@pytest.fixture
+def url(signature):
+    handler = type("Handler", (_StandIn,), {"signature": signature})
+    server = http.server.HTTPServer(("127.0.0.1", 0), handler)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    yield f"http://127.0.0.1:{server.server_port}/v1/models/hum3dil:predict"
+    server.shutdown()
+    server.server_close()
+
+
+def test_main_prints_the_mpjpe_of_the_answers(data_dir, signature, url, capsys):
+    client.main(["--url", url, "--data", data_dir, "--n", str(NUM_EXAMPLES)])
+    printed = json.loads(capsys.readouterr().out)
+    examples = serve.read_examples(data_dir, "test")
+    outputs = signature(**{k: tf.constant(v) for k, v in serve.stack_rows(_rows(data_dir)).items()})
+    labels = np.stack([np.reshape(e["keypoints/3d"], (14, 3)) for e in examples])
+    visibility = np.stack([e["keypoints/3d_visibility"] for e in examples])
+    expected_m, count = metrics.mpjpe(outputs["keypoints_3d"], labels, visibility)
+    assert printed["examples"] == NUM_EXAMPLES
+    assert printed["num_joints_3d"] == count
+    assert printed["mpjpe_3d_cm"] == pytest.approx(100 * expected_m, rel=1e-5)
+    assert printed["mpjpe_2d_px"] > 0 and printed["num_joints_2d"] > 0
+
+
+def test_post_reports_the_servers_error(data_dir, url):
+    request = client.build_request(_rows(data_dir)[:1])
+    request["instances"][0]["box_3d"][0] = float("inf")
+    with pytest.raises(RuntimeError, match="HTTP 400.*box_3d: expected finite values"):
+        client.post(url, request)
+
+
+def test_npz_holds_the_inputs_for_saved_model_cli(data_dir, tmp_path, capsys):
+    path = str(tmp_path / "request.npz")
+    client.main(["--data", data_dir, "--n", "1", "--npz", path])
+    stored = np.load(path)
+    assert {name: stored[name].dtype for name in stored.files} == {
+        name: spec.dtype.as_numpy_dtype for name, spec in serve.INPUT_SPECS.items()}
+    assert f"points_vehicle={path}[points_vehicle]" in capsys.readouterr().out
