@@ -19,8 +19,9 @@ padding, the depth image is empty). A crop box that overlaps the image only in p
 as given (the crop's pixels are those of the box, e.g. zero-padded beyond the image edge):
 clipping it would no longer match the pixels of the crop.
 
-ONNX: tf2onnx at opset ONNX_OPSET; the ONNX graph keeps the preprocessing but not the input
-checks (tf2onnx drops assertions), so an ONNX Runtime caller must send valid inputs.
+ONNX: tf2onnx at opset ONNX_OPSET, with two handlers of our own (ONNX_HANDLERS: Erfc, which
+ONNX lacks, and tf.where as ONNX Where). The ONNX graph keeps the preprocessing but not the
+input checks (tf2onnx drops assertions), so an ONNX Runtime caller must send valid inputs.
 """
 
 import functools
@@ -101,6 +102,9 @@ def _check_inputs(inputs):
     checks.append(tf.debugging.assert_less_equal(
         count, tf.shape(checked["points_vehicle"])[1],
         message="num_points: expected num_points <= N, the rows of points_vehicle [B, N, 3]"))
+    for name in ("width", "height"):
+        checks.append(tf.debugging.assert_positive(
+            checked[name], message=f"{name}: expected the full image size in px, > 0"))
     crop_box = checked["crop_box"]
     image_size_px = tf.cast(tf.stack([checked["width"], checked["height"]], -1), tf.float32)
     checks.append(tf.debugging.assert_less(

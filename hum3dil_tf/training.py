@@ -27,7 +27,7 @@ import tensorflow as tf
 from hum3dil_tf import plots
 from hum3dil_tf.config import ModelConfig, TrainConfig
 from hum3dil_tf.data import pipeline, schema
-from hum3dil_tf.model import build_model
+from hum3dil_tf.model import INPUT_KEYS, build_model
 
 MONITOR = "val_mpjpe_3d_cm"
 _EPOCH_FILE = re.compile(r"epoch-(\d+)\.keras$")
@@ -138,6 +138,8 @@ def train(model_config, train_config, data_dir, run_dir, resume=False, strategy_
     steps = train_config.steps_per_epoch or count_steps_per_epoch(data_dir, train_config)
     val_data = pipeline.build_dataset(data_dir, "val", model_config, train_config.batch_size,
                                       training=False, bad_records=bad_records)
+    # Only the model's inputs: tf.distribute cannot split the string ids across replicas.
+    val_data = val_data.map(lambda x, y: ({key: x[key] for key in INPUT_KEYS}, y))
 
     with strategy.scope():
         if checkpoint:

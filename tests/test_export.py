@@ -139,10 +139,13 @@ def test_zero_points_predict_from_the_image(signature):
     no_points = _call(signature, batch, num_points=np.zeros(2, np.int32))
     other_padding = _call(signature, batch, num_points=np.zeros(2, np.int32),
                           points_vehicle=batch["points_vehicle"] + 5.0)
+    no_rows = _call(signature, batch, num_points=np.zeros(2, np.int32),
+                    points_vehicle=np.zeros((2, 0, 3), np.float32))
     with_points = _call(signature, batch)
     for name in serve.OUTPUT_NAMES:
         assert np.isfinite(no_points[name]).all()
-        np.testing.assert_allclose(no_points[name], other_padding[name], atol=1e-5)
+        np.testing.assert_allclose(no_points[name], other_padding[name], **TOLERANCE[name])
+        np.testing.assert_allclose(no_points[name], no_rows[name], **TOLERANCE[name])
     assert not np.allclose(no_points["keypoints_3d"], with_points["keypoints_3d"], atol=1e-4)
 
 
@@ -169,8 +172,10 @@ def _bad_requests(batch):
         "box_3d [B, 6]": ({"box_3d": batch["box_3d"][:, :6]}, "box_3d"),
         "NaN point": ({"points_vehicle": nan_points}, "points_vehicle: expected finite"),
         "infinite pose": ({"pose": inf_pose}, "pose: expected finite"),
-        "crop box outside the image": ({"crop_box": outside}, "crop_box: expected a box that overlaps"),
+        "crop box outside the image": ({"crop_box": outside},
+                                       "crop_box: expected a box that overlaps"),
         "empty crop box": ({"crop_box": empty}, "crop_box: expected x_min < x_max"),
+        "zero width": ({"width": 0 * batch["width"]}, "width: expected the full image size"),
         "num_points > N": ({"num_points": batch["num_points"] + 1}, "num_points"),
         "negative num_points": ({"num_points": -batch["num_points"]}, "num_points"),
         "batch sizes differ": ({"box_3d": batch["box_3d"][:1]}, "box_3d: batch size"),

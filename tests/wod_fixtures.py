@@ -158,7 +158,7 @@ def box_corners(box_3d):
 
 def _skeleton(box_3d, rng):
     """[14, 3] laser-order keypoints standing in the box."""
-    cx, cy, cz, length, width, height, heading = box_3d
+    cx, cy, cz, _, _, height, heading = box_3d
     bottom = cz - height / 2
     side = {"left": 1.0, "right": -1.0}
     table = []
@@ -170,7 +170,7 @@ def _skeleton(box_3d, rng):
         out = {"shoulder": 0.2, "elbow": 0.24, "wrist": 0.25, "hip": 0.11, "knee": 0.1,
                "ankle": 0.1}.get(part, 0.0)
         forward = 0.1 if part == "nose" else 0.0
-        table.append([forward, lr * out * width / 0.6, bottom - cz + up * height])
+        table.append([forward, lr * out, bottom - cz + up * height])
     local = np.array(table) + rng.normal(0, 0.01, (14, 3))
     return local @ _rz(heading).T + [cx, cy, cz]
 
@@ -187,7 +187,6 @@ def _camera_label(camera, object_id, box_3d, keypoints_3d, labelled, occluded):
 
 def _persons(frame_index, cameras, rng):
     shift = 0.3 * frame_index
-    mask = np.ones(14, bool)
 
     def box(x, y, heading, length=0.7, width=0.6, height=1.75):
         return np.array([x + shift, y, height / 2, length, width, height, heading])
@@ -197,8 +196,7 @@ def _persons(frame_index, cameras, rng):
         vis3 = np.where(np.arange(14) % 5 == 3, 1, 2) if with_3d else np.zeros(14, np.int64)
         labels = {}
         for name in camera_names:
-            labelled = mask.copy()
-            labelled[11] = False  # left ankle not labelled in 2D
+            labelled = np.arange(14) != keypoints.CAMERA_NAMES.index("left_ankle")
             occluded = np.arange(14) % 4 == 1
             label = _camera_label(cameras[camera_id(name)], f"{object_id}_{name.lower()}",
                                   box_3d, kp3, labelled & with_2d, occluded)
@@ -219,7 +217,8 @@ def _persons(frame_index, cameras, rng):
 
 
 def _surface_points(person, rng, count=500):
-    """Points on an upright elliptic cylinder inside the person's box (2 cm margin)."""
+    """Points on an upright elliptic cylinder in the person's box (10 cm in from its sides,
+    5 cm from its top and bottom)."""
     cx, cy, cz, length, width, height, heading = person.box_3d
     angle = rng.uniform(0, 2 * np.pi, count)
     z = rng.uniform(-height / 2 + 0.05, height / 2 - 0.05, count)
@@ -236,7 +235,8 @@ def _ground_points(persons, rng, count=4000):
 
 
 def _top_pixel_poses(frame_pose):
-    """[64, W, 6] float32 per-pixel poses: the vehicle moves and turns during the sweep."""
+    """[64, W, 6] float32 per-pixel poses: the vehicle moves and turns during the sweep (the
+    pose depends on the column, the firing time, only)."""
     poses = np.zeros((64, TOP_WIDTH, 6))
     for col in range(TOP_WIDTH):
         dt = (col / TOP_WIDTH - 0.5) * SWEEP_S

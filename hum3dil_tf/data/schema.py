@@ -165,7 +165,7 @@ def split_files(root, split):
 def write_dataset_info(root, info):
     """Writes root/dataset.json (source, counts per split, seed, ...) with the schema version."""
     info = dict(info, schema_version=SCHEMA_VERSION)
-    with open(os.path.join(root, "dataset.json"), "w") as f:
+    with tf.io.gfile.GFile(os.path.join(root, "dataset.json"), "w") as f:
         json.dump(info, f, indent=1, sort_keys=True)
 
 

@@ -95,7 +95,8 @@ def stack_rows(rows):
         raise ValueError("rows: expected at least one serving row")
     sizes = {np.shape(row["image"]) for row in rows}
     if len(sizes) > 1:
-        raise ValueError(f"image: every row of a batch needs the same crop size, got {sorted(sizes)}")
+        raise ValueError(
+            f"image: every row of a batch needs the same crop size, got {sorted(sizes)}")
     max_count = max(1, max(int(row["num_points"]) for row in rows))
     batch = {}
     for name, spec in INPUT_SPECS.items():

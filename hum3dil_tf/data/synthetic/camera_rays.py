@@ -14,7 +14,7 @@ ray from a pixel needs no solve, because the pixel fixes t_h.
 import numpy as np
 
 _MAX_UNDISTORT_ITERATIONS = 20
-_UNDISTORT_TOLERANCE = 1e-12
+_UNDISTORT_TOLERANCE = 1e-10
 
 
 def undistort(u_px, v_px, intrinsic):

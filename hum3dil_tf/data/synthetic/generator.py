@@ -30,7 +30,7 @@ _BOX_PADDING_M = 0.03  # WOD boxes sit a little loose around the person
 _OCCLUSION_SLACK_M = 0.04
 _MIN_BOX_HEIGHT_PX = 10.0
 _PLACEMENT_TRIES = 100
-_SUPERSAMPLE_BELOW_PX = 96  # crops this small get 2 x 2 rays a pixel (distant pedestrians)
+_SUPERSAMPLE_BELOW_PX = 64  # crops this small get 2 x 2 rays a pixel (distant pedestrians)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,7 +58,7 @@ class SyntheticConfig:
     max_yaw_rate_rad_s: float = 0.3
     box_margin_m: float = 0.15
     crop_margin: float = 0.1
-    max_crop_side_px: int = 256
+    max_crop_side_px: int = 192
     occluder_prob: float = 0.25
     clutter_prob: float = 0.35
     child_fraction: float = 0.08
@@ -116,16 +116,13 @@ def _projector():
 
 def _silhouette_points(solids, camera_centre):
     """Points on the outline of each convex solid as seen from camera_centre [3]."""
-    out = []
-    for solid in solids:
-        centre, _ = solid.bounding_sphere()
-        view = centre - camera_centre
-        view /= np.linalg.norm(view)
-        left = np.cross([0.0, 0.0, 1.0], view)
-        left /= np.linalg.norm(left)
-        up = np.cross(view, left)
-        out.append(solid.support_points(np.stack([left, -left, up, -up])))
-    return np.concatenate(out)
+    view = np.array([s.sphere[:3] for s in solids]) - camera_centre
+    view /= np.linalg.norm(view, axis=-1, keepdims=True)
+    left = np.stack([-view[:, 1], view[:, 0], np.zeros(len(view))], -1)  # z x view
+    left /= np.linalg.norm(left, axis=-1, keepdims=True)
+    up = np.cross(view, left)
+    return np.concatenate([s.support_points(np.stack([l, -l, u, -u]))
+                           for s, l, u in zip(solids, left, up)])
 
 
 def _sample_position(rng, rig, camera_name, config):
@@ -160,19 +157,11 @@ def _in_image(uv, valid, width, height):
     return valid & (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) & (uv[:, 1] < height)
 
 
-def _occluded(depth_hit, depth_point, slack_m):
-    return depth_hit < depth_point - slack_m
-
-
-def _laser_visibility(the_scene, laser, points, depth_m):
-    """2 (visible) or 1 (occluded) for points [14, 3] seen from the TOP LiDAR."""
-    origin = laser["extrinsic"][:3, 3]
-    offset = points - origin
-    distance = np.linalg.norm(offset, axis=-1)
-    hit, _ = raycast.first_hit(the_scene.solids, np.broadcast_to(origin, offset.shape)[None],
-                                      (offset / distance[:, None])[None])
-    return np.where(_occluded(hit[0], distance, depth_m + _OCCLUSION_SLACK_M),
-                    keypoints.OCCLUDED, keypoints.VISIBLE)
+def _visibility(the_scene, origins, directions, distance_m, slack_m):
+    """VISIBLE or OCCLUDED [k, n] for points at distance_m [k, n] along rays (origins,
+    unit directions [k, n, 3]): occluded when a surface lies slack_m [k, n] nearer."""
+    hit, _ = raycast.first_hit(the_scene.solids, origins, directions)
+    return np.where(hit < distance_m - slack_m, keypoints.OCCLUDED, keypoints.VISIBLE)
 
 
 def make_example(spec, seed, config, rig=None):
@@ -215,16 +204,23 @@ def make_example(spec, seed, config, rig=None):
                                position[2], config.occluder_prob, config.clutter_prob)
     points = lidar.scan(world.solids, rig["lasers"], box_3d, rng, config.box_margin_m)
 
+    # Occlusion: depth tests along the camera's rays through the projected keypoints and the
+    # TOP LiDAR's rays to the 3D keypoints, each with the depth of the joint under the skin.
     kp3d = person.laser_keypoints()
     uv_kp, depth_kp, valid_kp = uv[-14:], depth[-14:], valid[-14:]
     in_image = _in_image(uv_kp, valid_kp, width, height)
-    slack = np.array([person.depth_m[n] for n in keypoints.CAMERA_NAMES]) + _OCCLUSION_SLACK_M
-    hit_depth = render.first_hit_depth(world, uv_kp[:, 0], uv_kp[:, 1], calib, meta)
-    vis_2d = np.where(in_image, np.where(_occluded(hit_depth, depth_kp, slack),
-                                         keypoints.OCCLUDED, keypoints.VISIBLE),
-                      keypoints.NOT_LABELLED)
-    depth_3d = np.array([person.depth_m[n] for n in keypoints.LASER_NAMES])
-    vis_3d = _laser_visibility(world, laser, kp3d, depth_3d)
+    cam_origins, cam_dirs, depth_per_m = render.unit_rays(uv_kp[:, 0], uv_kp[:, 1], calib, meta)
+    laser_origin = laser["extrinsic"][:3, 3]
+    laser_dirs = kp3d - laser_origin
+    laser_distance = np.linalg.norm(laser_dirs, axis=-1)
+    slack_2d = np.array([person.depth_m[n] for n in keypoints.CAMERA_NAMES])
+    slack_3d = np.array([person.depth_m[n] for n in keypoints.LASER_NAMES])
+    vis_2d, vis_3d = _visibility(
+        world, np.stack([cam_origins, np.broadcast_to(laser_origin, laser_dirs.shape)]),
+        np.stack([cam_dirs, laser_dirs / laser_distance[:, None]]),
+        np.stack([depth_kp / depth_per_m, laser_distance]),
+        np.stack([slack_2d / depth_per_m, slack_3d]) + _OCCLUSION_SLACK_M)
+    vis_2d = np.where(in_image, vis_2d, keypoints.NOT_LABELLED)
 
     box_2d = np.concatenate([np.minimum(box_2d[:2], uv_kp[in_image].min(0, initial=np.inf)),
                              np.maximum(box_2d[2:], uv_kp[in_image].max(0, initial=-np.inf))])

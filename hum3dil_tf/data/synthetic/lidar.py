@@ -54,14 +54,15 @@ def beam_inclinations(laser, rows):
     return low + (np.arange(rows) + 0.5) / rows * (high - low)
 
 
-def scan_laser(solids, laser, name, box_3d, rng, margin_m, range_noise_m, dropout):
-    """Points [n, 3] (vehicle frame) of one laser of the rig inside the enlarged box."""
+def _laser_rays(laser, name, box_3d, margin_m):
+    """Unit directions [beams, columns, 3] (vehicle frame) of one laser's rays that can meet
+    the enlarged box, or None."""
     steps, rows, max_range_m, half_window = LASERS[name]
     rotation, origin = laser["extrinsic"][:3, :3], laser["extrinsic"][:3, 3]
     corners = (box_corners(box_3d, margin_m) - origin) @ rotation
     centre = (np.asarray(box_3d[:3]) - origin) @ rotation
     if np.hypot(*centre[:2]) > max_range_m + np.linalg.norm(box_3d[3:5]):
-        return np.zeros((0, 3))
+        return None
     centre_azimuth = np.arctan2(centre[1], centre[0])
     azimuth = _wrap(np.arctan2(corners[:, 1], corners[:, 0]) - centre_azimuth)
     elevation = np.arctan2(corners[:, 2], np.hypot(corners[:, 0], corners[:, 1]))
@@ -76,31 +77,44 @@ def scan_laser(solids, laser, name, box_3d, rng, margin_m, range_noise_m, dropou
     beams = inclinations[(inclinations >= elevation.min() - 0.005)
                          & (inclinations <= elevation.max() + 0.005)]
     if not len(columns) or not len(beams):
-        return np.zeros((0, 3))
+        return None
     el, az = np.meshgrid(beams, columns, indexing="ij")
-    directions_laser = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1)
-    directions = directions_laser @ rotation.T
-    tiles = raycast.to_tiles(directions, 4, 8)
-    distance, index = raycast.first_hit(solids, np.broadcast_to(origin, tiles.shape), tiles)
-    shape = (len(beams), len(columns), 4, 8)
-    distance = raycast.from_tiles(distance, *shape).reshape(-1)
-    index = raycast.from_tiles(index, *shape).reshape(-1)
-    directions = directions.reshape(-1, 3)
-    hit = distance <= max_range_m
-    distance, index, directions = distance[hit], index[hit], directions[hit]
-    points = origin + distance[:, None] * directions
-    cos_incidence = np.abs(np.einsum("ij,ij->i", raycast.hit_normals(solids, index, points),
-                                     directions))
-    keep = rng.random(len(points)) >= dropout + 0.15 * (1 - cos_incidence) ** 2
-    noisy = distance + rng.normal(0, range_noise_m, len(distance))
-    points = (origin + noisy[:, None] * directions)[keep]
-    return points[inside_box(points, box_3d, margin_m)]
+    directions = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1)
+    return directions @ rotation.T
 
 
 def scan(solids, lasers, box_3d, rng, margin_m, range_noise_m=0.02, dropout=0.03):
     """LiDAR points [n, 3] (vehicle frame, m) of every laser inside box_3d [7] grown by
     margin_m. solids: everything the lasers can hit; lasers: the rig's laser dicts by name
     (beam_inclinations rad lowest first, or beam_inclination_min/max; extrinsic [4, 4]
-    laser -> vehicle)."""
-    return np.concatenate([scan_laser(solids, lasers[name], name, box_3d, rng, margin_m,
-                                      range_noise_m, dropout) for name in LASERS])
+    laser -> vehicle). All lasers' rays are cast together, in 4 x 8 tiles."""
+    origins, directions, ranges = [], [], []
+    for name in LASERS:
+        rays = _laser_rays(lasers[name], name, box_3d, margin_m)
+        if rays is None:
+            continue
+        tiles = raycast.to_tiles(rays, 4, 8)
+        origins.append(np.broadcast_to(lasers[name]["extrinsic"][:3, 3], tiles.shape))
+        directions.append(tiles)
+        ranges.append((rays.shape[:2], LASERS[name][2]))
+    if not directions:
+        return np.zeros((0, 3))
+    distance, index = raycast.first_hit(solids, np.concatenate(origins), np.concatenate(directions))
+    points, start = [], 0
+    for o, d, ((rows, cols), max_range_m) in zip(origins, directions, ranges):
+        end = start + len(d)
+        grid = (rows, cols, 4, 8)
+        t = raycast.from_tiles(distance[start:end], *grid).reshape(-1)
+        k = raycast.from_tiles(index[start:end], *grid).reshape(-1)
+        unit = raycast.from_tiles(d, *grid).reshape(-1, 3)
+        start = end
+        hit = t <= max_range_m
+        t, k, unit = t[hit], k[hit], unit[hit]
+        origin = o[0, 0]
+        surface = origin + t[:, None] * unit
+        cos_incidence = np.abs(np.einsum("ij,ij->i", raycast.hit_normals(solids, k, surface), unit))
+        keep = rng.random(len(t)) >= dropout + 0.15 * (1 - cos_incidence) ** 2
+        noisy = t + rng.normal(0, range_noise_m, len(t))
+        points.append((origin + noisy[:, None] * unit)[keep])
+    points = np.concatenate(points)
+    return points[inside_box(points, box_3d, margin_m)]

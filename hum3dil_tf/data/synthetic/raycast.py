@@ -1,9 +1,9 @@
 """Ray casting against analytic solids: capsules, ellipsoids, oriented boxes, a horizontal plane.
 
-Every solid carries a `material` (any object; the renderer reads it) and answers
+Every solid carries a `material` (any object; the renderer reads it) and a bounding `sphere`
+[4] (centre, radius_m; None when unbounded), and answers
 `intersect(origins [n, 3], directions [n, 3] unit) -> distance_m [n]` (np.inf on a miss; only
-hits in front of the origin count), `normal(points [n, 3]) -> [n, 3]` (unit, outward) and
-`bounding_sphere() -> (centre [3], radius_m)` (None for unbounded solids).
+hits in front of the origin count) and `normal(points [n, 3]) -> [n, 3]` (unit, outward).
 
 `first_hit` casts bundles of rays. Rays come in tiles ([T, M] rays, e.g. 8 x 8 pixel blocks of
 an image): each solid is tested only against the tiles whose bounding cone meets the solid's
@@ -35,8 +35,9 @@ class Capsule:
     radius_m: float
     material: object
 
-    def bounding_sphere(self):
-        return (self.a + self.b) / 2, np.linalg.norm(self.b - self.a) / 2 + self.radius_m
+    def __post_init__(self):
+        self.sphere = np.array([*(self.a + self.b) / 2,
+                                np.linalg.norm(self.b - self.a) / 2 + self.radius_m])
 
     def intersect(self, origins, directions):
         # Infinite cylinder first, then the end sphere on the hit's side (Inigo Quilez's
@@ -97,8 +98,8 @@ class Ellipsoid:
     radii_m: np.ndarray
     material: object
 
-    def bounding_sphere(self):
-        return self.centre, float(np.max(self.radii_m))
+    def __post_init__(self):
+        self.sphere = np.array([*self.centre, np.max(self.radii_m)])
 
     def moved(self, rotation, translation):
         """The ellipsoid after x -> rotation @ x + translation."""
@@ -144,8 +145,8 @@ class Box:
     half_size_m: np.ndarray
     material: object
 
-    def bounding_sphere(self):
-        return self.centre, float(np.linalg.norm(self.half_size_m))
+    def __post_init__(self):
+        self.sphere = np.array([*self.centre, np.linalg.norm(self.half_size_m)])
 
     def moved(self, rotation, translation):
         """The box after x -> rotation @ x + translation."""
@@ -194,9 +195,7 @@ class GroundPlane:
 
     height_m: float
     material: object
-
-    def bounding_sphere(self):
-        return None
+    sphere = None
 
     def intersect(self, origins, directions):
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -244,18 +243,17 @@ def first_hit(solids, origins, directions):
     distance = np.full((num_tiles, per_tile), np.inf)
     index = np.full((num_tiles, per_tile), -1)
     cones = _tile_cones(origins, directions)
-    bounded = [k for k, solid in enumerate(solids) if solid.bounding_sphere() is not None]
-    spheres = np.array([[*solids[k].bounding_sphere()[0], solids[k].bounding_sphere()[1]]
-                        for k in bounded]).reshape(-1, 4)
-    near, near_m = _near_tiles(spheres, cones)
-    candidates = dict(zip(bounded, near))
-    near_m = dict(zip(bounded, near_m))
-    order = sorted(range(len(solids)), key=lambda k: near_m[k].min(initial=np.inf)
-                   if k in near_m else -np.inf)
+    bounded = [k for k, solid in enumerate(solids) if solid.sphere is not None]
+    near, near_m = _near_tiles(np.array([solids[k].sphere for k in bounded]).reshape(-1, 4), cones)
+    nearest = np.where(near, near_m, np.inf).min(axis=1, initial=np.inf)
+    candidates = {k: (near[i], near_m[i], nearest[i])
+                  for i, k in enumerate(bounded) if np.isfinite(nearest[i])}
+    order = [k for k, solid in enumerate(solids) if solid.sphere is None]
+    order += sorted(candidates, key=lambda k: candidates[k][2])
     farthest = np.full(num_tiles, np.inf)  # per tile, the farthest current hit
     for k in order:
         if k in candidates:
-            tiles = np.flatnonzero(candidates[k] & (farthest > near_m[k]))
+            tiles = np.flatnonzero(candidates[k][0] & (farthest > candidates[k][1]))
         else:
             tiles = np.arange(num_tiles)
         if not len(tiles):

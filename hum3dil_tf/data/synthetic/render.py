@@ -23,17 +23,12 @@ _TILE = 8
 _SHADOW_OFFSET_M = 2e-3
 
 
-def _unit_rays(u_px, v_px, calibration, metadata):
+def unit_rays(u_px, v_px, calibration, metadata):
+    """Rays through pixels [...]: origins [..., 3], unit directions [..., 3] (vehicle frame)
+    and the camera depth per metre along each ray [...]."""
     origins, directions = camera_rays.pixel_rays(u_px, v_px, calibration, metadata)
     depth_per_m = 1.0 / np.linalg.norm(directions, axis=-1)
     return origins, directions * depth_per_m[..., None], depth_per_m
-
-
-def first_hit_depth(scene, u_px, v_px, calibration, metadata):
-    """Camera depth (m) of the first surface hit through each pixel [n] (np.inf: none)."""
-    origins, directions, depth_per_m = _unit_rays(u_px, v_px, calibration, metadata)
-    distance, _ = raycast.first_hit(scene.solids, origins[None], directions[None])
-    return distance[0] * depth_per_m
 
 
 def _albedo(solids, index, points):
@@ -51,6 +46,29 @@ def _sky(lighting, directions):
                                                      - lighting.sky_horizon_rgb)
 
 
+def _in_shadow(casters, points, normals, sun):
+    """Boolean [n]: whether casters block the sun from points [n, 3] (normals [n, 3]).
+
+    Only the pedestrian and their props cast shadows (on themselves and the ground). Rays that
+    miss the casters' common bounding sphere are settled at once; the rest are cast in groups
+    of 64 consecutive (so nearby) pixels."""
+    spheres = np.array([c.sphere for c in casters])
+    centre = spheres[:, :3].mean(axis=0)
+    radius = np.max(np.linalg.norm(spheres[:, :3] - centre, axis=-1) + spheres[:, 3])
+    to_centre = centre - points
+    along = to_centre @ sun
+    miss = (along < -radius) | (np.einsum("ij,ij->i", to_centre, to_centre) - along**2 > radius**2)
+    rows = np.flatnonzero(~miss)
+    shadowed = np.zeros(len(points), bool)
+    if len(rows):
+        groups = -(-len(rows) // 64)
+        grouped_rows = np.resize(rows, groups * 64).reshape(groups, 64)
+        origins = points[grouped_rows] + _SHADOW_OFFSET_M * normals[grouped_rows]
+        blocked, _ = raycast.first_hit(casters, origins, np.broadcast_to(sun, origins.shape))
+        shadowed[grouped_rows[np.isfinite(blocked)]] = True
+    return shadowed
+
+
 def _shade(scene, origins, directions):
     """Linear colour [T, M, 3] of tiled unit rays."""
     lighting = scene.lighting
@@ -66,15 +84,8 @@ def _shade(scene, origins, directions):
     sun = lighting.sun_direction
     lambert = np.clip(normals @ sun, 0.0, 1.0)
     lit = np.flatnonzero(hit & (lambert > 0))
-    if len(lit):
-        # Cast shadows of the pedestrian and their props only (on themselves and the ground),
-        # tested for the sunlit pixels in groups of 64 consecutive (so nearby) pixels.
-        casters = scene.solids[:scene.num_person_solids]
-        groups = -(-len(lit) // 64)
-        rows = np.resize(lit, groups * 64).reshape(groups, 64)
-        origins_lit = points[rows] + _SHADOW_OFFSET_M * normals[rows]
-        blocked, _ = raycast.first_hit(casters, origins_lit, np.broadcast_to(sun, origins_lit.shape))
-        lambert[rows[np.isfinite(blocked)]] = 0.0
+    shadowed = _in_shadow(scene.solids[:scene.num_person_solids], points[lit], normals[lit], sun)
+    lambert[lit[shadowed]] = 0.0
     light = (lighting.ambient_rgb * (0.65 + 0.35 * normals[:, 2:3])
              + lighting.sun_rgb * lambert[:, None])
     colour = albedo * light
@@ -93,7 +104,7 @@ def render_crop(scene, calibration, metadata, crop_box, size_px, rng, supersampl
     u = x_min + (np.arange(width * k) + 0.5) * (x_max - x_min) / (width * k)
     v = y_min + (np.arange(height * k) + 0.5) * (y_max - y_min) / (height * k)
     u_px, v_px = np.meshgrid(u, v)
-    origins, directions, _ = _unit_rays(u_px, v_px, calibration, metadata)
+    origins, directions, _ = unit_rays(u_px, v_px, calibration, metadata)
     colour = raycast.from_tiles(
         _shade(scene, raycast.to_tiles(origins, _TILE, _TILE),
                raycast.to_tiles(directions, _TILE, _TILE)),

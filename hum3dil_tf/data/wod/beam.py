@@ -6,7 +6,9 @@ Units (v1 files, v2 segments) are spread over the workers and converted there wi
 DIR/SPLIT/SPLIT-SSSSS-of-NNNNN.tfrecord, what became of every label is counted in Beam metrics
 (namespace "hum3dil_wod"), and DIR/dataset.json is written from them once the pipeline is done.
 The same pipeline runs on DirectRunner, Dataflow, Flink or Spark: runner options (--project,
---region, --temp_location, ...) are passed through to PipelineOptions.
+--region, --temp_location, ...) are passed through to PipelineOptions. Remote workers need
+this package: build a wheel (`pip wheel --no-deps . -w dist`) and pass
+`--extra_package dist/hum3dil_tf-*.whl`.
 """
 
 import logging

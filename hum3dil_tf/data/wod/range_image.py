@@ -4,9 +4,9 @@ Conventions, as in Waymo's range_image_utils and frame_utils:
   * Row 0 is the highest beam. Calibrations list beam inclinations lowest first, so row r takes
     the (H - 1 - r)-th; a laser without a list has H inclinations spread uniformly between
     beam_inclination_min and beam_inclination_max at the centres of H equal steps.
-  * Column c looks at azimuth pi * (1 - (2c + 1) / W) in the vehicle frame (column 0 just short
-    of straight behind, turning through the vehicle's left to W/2, straight ahead, and on
-    through its right); in the laser frame that is the same angle minus the laser's yaw
+  * Column c looks at azimuth pi * (1 - (2c + 1) / W) in the vehicle frame: column 0 just
+    left of straight behind, then the left (W/4), straight ahead (W/2), the right (3W/4). In
+    the laser frame that is the same angle minus the laser's yaw
     atan2(extrinsic[1, 0], extrinsic[0, 0]).
   * A pixel of range r at inclination i and laser-frame azimuth a is the point
     r * (cos a cos i, sin a cos i, sin i) in the laser frame; `extrinsic` (laser -> vehicle)
