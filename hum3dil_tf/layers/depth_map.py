@@ -34,8 +34,10 @@ class DepthMap(keras.layers.Layer):
         image_index = tf.range(batch)[:, None] * pixels
         # Points that are not drawn go to one extra segment, dropped below.
         segment = tf.where(drawn, image_index + rows * self.width_px + cols, batch * pixels)
+        # Flat (rank-1) segment ids: tf2onnx converts unsorted_segment_min only for those.
         nearest_m = tf.math.unsorted_segment_min(
-            tf.where(drawn, depth_m, 0.0), segment, batch * pixels + 1)[:-1]
+            tf.reshape(tf.where(drawn, depth_m, 0.0), [-1]), tf.reshape(segment, [-1]),
+            batch * pixels + 1)[:-1]
         # Segments without a point hold the largest float.
         nearest_m = tf.where(nearest_m < depth_m.dtype.max, nearest_m, 0.0)
         return tf.reshape(nearest_m, [batch, self.height_px, self.width_px, 1])
