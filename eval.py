@@ -5,6 +5,7 @@ import os
 import sys
 
 from hum3dil_tf import evaluation, training
+from hum3dil_tf.config import get_preset
 
 
 def parse_args(argv=None):
@@ -15,6 +16,10 @@ def parse_args(argv=None):
     source.add_argument("--run", help="a run folder (uses RUN/best.keras)")
     parser.add_argument("--data", help="dataset folder (default: the run's, else "
                                        f"{training.DEFAULT_DATA_DIR})")
+    parser.add_argument("--baseline", action="store_true",
+                        help="evaluate the mean training pose placed in each box instead")
+    parser.add_argument("--preset", default="small", help="with --baseline: the crop size used "
+                        "to decode (it does not change the result)")
     parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument("--out", help="folder for report.md and its figures")
     parser.add_argument("--json", help="write the metrics as one JSON object here")
@@ -24,6 +29,8 @@ def parse_args(argv=None):
 
 def main(argv=None):
     args = parse_args(argv)
+    if args.baseline:
+        return _baseline(args)
     try:
         run = args.run or (None if args.checkpoint else training.newest_run())
         checkpoint = args.checkpoint or os.path.join(run, "best.keras")
@@ -34,16 +41,30 @@ def main(argv=None):
         predictions = evaluation.predict_split(model, data_dir, args.split, args.batch_size)
     except (evaluation.EvaluationError, FileNotFoundError) as error:
         sys.exit(f"eval.py: {error}")
+    _report(args, predictions, f"{checkpoint} on {data_dir}/{args.split}")
+
+
+def _baseline(args):
+    data_dir = args.data or training.DEFAULT_DATA_DIR
+    try:
+        evaluation.check_dataset(data_dir)
+        predictions = evaluation.mean_pose_baseline(data_dir, args.split,
+                                                    get_preset(args.preset), args.batch_size)
+    except evaluation.EvaluationError as error:
+        sys.exit(f"eval.py: {error}")
+    _report(args, predictions, f"mean-pose baseline on {data_dir}/{args.split}", gallery=False)
+
+
+def _report(args, predictions, title, gallery=True):
     summary = evaluation.summarize(predictions)
-    print(f"{checkpoint} on {data_dir}/{args.split}")
+    print(title)
     print(evaluation.format_table(summary))
     if args.json:
         evaluation.write_json(args.json, summary)
     if args.predictions:
         evaluation.save_predictions(args.predictions, predictions)
     if args.out:
-        report = evaluation.write_report(args.out, predictions, summary,
-                                         f"HUM3DIL on {args.split}: {checkpoint}")
+        report = evaluation.write_report(args.out, predictions, summary, title, gallery)
         print(f"report: {report}")
 
 

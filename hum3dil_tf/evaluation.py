@@ -126,8 +126,9 @@ def format_table(summary):
     return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
 
 
-def write_report(out_dir, predictions, summary, title):
-    """Figures (PNG) and report.md in out_dir; returns the report's path."""
+def write_report(out_dir, predictions, summary, title, galleries=True):
+    """Figures (PNG) and report.md in out_dir; returns the report's path. The galleries need
+    the crops and points of predict_split."""
     os.makedirs(out_dir, exist_ok=True)
     p = predictions
     error_cm = CM_PER_M * metrics.per_example_mpjpe(
@@ -144,18 +145,8 @@ def write_report(out_dir, predictions, summary, title):
         figures["error vs visible joints"] = plots.error_vs_visible_joints(
             os.path.join(out_dir, "error_vs_visible_joints.png"), error_cm[labelled],
             num_visible[labelled])
-    rows = np.flatnonzero(labelled)[:GALLERY_ROWS]
-    points = [pts[np.isfinite(pts[:, 0])] for pts in p["points_crop_px"]]
-    depths = [d[np.isfinite(d)] for d in p["points_depth_m"]]
-    figures["qualitative"] = plots.gallery(
-        os.path.join(out_dir, "gallery.png"), p["crops"][rows], [points[i] for i in rows],
-        p["keypoints_3d_pred"][rows], p["keypoints_3d"][rows],
-        p["keypoints_3d_visibility"][rows], points_depth_m=[depths[i] for i in rows],
-        titles=[str(p["id"][i]) for i in rows])
-    figures["failures (> 15 cm)"] = plots.failure_gallery(
-        os.path.join(out_dir, "failures.png"), error_cm, p["crops"], points,
-        p["keypoints_3d_pred"], p["keypoints_3d"], p["keypoints_3d_visibility"],
-        points_depth_m=depths, titles=[str(i) for i in p["id"]])
+    if galleries:
+        figures.update(_galleries(out_dir, p, error_cm, labelled))
     lines = [f"# {title}", "", "```", format_table(summary), "```", "",
              "Per-joint MPJPE 3D (cm):", ""]
     lines += [f"- {name}: {'n/a' if cm is None else f'{cm:.2f}'}"
@@ -166,6 +157,23 @@ def write_report(out_dir, predictions, summary, title):
     with open(path, "w") as f:
         f.write("\n".join(lines) + "\n")
     return path
+
+
+def _galleries(out_dir, p, error_cm, labelled):
+    """The qualitative and the failure-case galleries: {caption: PNG path}."""
+    rows = np.flatnonzero(labelled)[:GALLERY_ROWS]
+    points = [pts[np.isfinite(pts[:, 0])] for pts in p["points_crop_px"]]
+    depths = [d[np.isfinite(d)] for d in p["points_depth_m"]]
+    figures = {"qualitative": plots.gallery(
+        os.path.join(out_dir, "gallery.png"), p["crops"][rows], [points[i] for i in rows],
+        p["keypoints_3d_pred"][rows], p["keypoints_3d"][rows],
+        p["keypoints_3d_visibility"][rows], points_depth_m=[depths[i] for i in rows],
+        titles=[str(p["id"][i]) for i in rows])}
+    figures["failures (> 15 cm)"] = plots.failure_gallery(
+        os.path.join(out_dir, "failures.png"), error_cm, p["crops"], points,
+        p["keypoints_3d_pred"], p["keypoints_3d"], p["keypoints_3d_visibility"],
+        points_depth_m=depths, titles=[str(i) for i in p["id"]])
+    return figures
 
 
 def write_json(path, summary):
@@ -188,3 +196,48 @@ def check_dataset(data_dir):
         schema.read_dataset_info(data_dir)
     except FileNotFoundError as error:
         raise EvaluationError(str(error)) from error
+
+
+def mean_pose_baseline(data_dir, split, config, batch_size=64):
+    """The simple baseline: the mean training pose in the box frame, placed in each box.
+
+    The mean is taken per joint over the labelled 3D joints of the train split. Returns the
+    arrays of predict_split for `split` with keypoints_3d_pred set to the placed mean pose
+    (keypoints_2d_pred is the model's projection of it, so the 2D figures stay comparable).
+    """
+    total_m, count = np.zeros((14, 3)), np.zeros((14, 1))
+    try:
+        train = pipeline.build_dataset(data_dir, "train", config, batch_size, training=False)
+    except FileNotFoundError as error:
+        raise EvaluationError(str(error)) from error
+    for _, y in train:
+        labelled = (y["keypoints_3d_visibility"].numpy() > 0)[..., None]
+        total_m += (y["keypoints_3d_box"].numpy() * labelled).sum(0)
+        count += labelled.sum(0)
+    if not count.all():
+        raise EvaluationError(f"{data_dir}/train: some joint is never labelled in 3D; "
+                              "the mean-pose baseline needs every joint")
+    mean_pose_box_m = (total_m / count).astype(np.float32)
+    try:
+        dataset = pipeline.build_dataset(data_dir, split, config, batch_size, training=False)
+    except FileNotFoundError as error:
+        raise EvaluationError(str(error)) from error
+    parts = []
+    for x, y in dataset:
+        placed = geometry.box_to_vehicle(
+            tf.broadcast_to(mean_pose_box_m, [tf.shape(x["box_3d"])[0], 14, 3]), x["box_3d"])
+        uv_px, _, _ = camera.project_points(
+            placed, {key: x[key] for key in camera.CALIBRATION_KEYS},
+            {key: x[key] for key in camera.IMAGE_METADATA_KEYS})
+        parts.append({
+            "id": x["id"].numpy().astype(str),
+            "keypoints_3d_pred": placed.numpy(),
+            "keypoints_3d": geometry.box_to_vehicle(y["keypoints_3d_box"], x["box_3d"]).numpy(),
+            "keypoints_3d_visibility": y["keypoints_3d_visibility"].numpy(),
+            "keypoints_2d_pred": uv_px.numpy(), "keypoints_2d": y["keypoints_2d"].numpy(),
+            "keypoints_2d_visibility": y["keypoints_2d_visibility"].numpy(),
+            "box_3d": x["box_3d"].numpy(), "box_2d": x["box_2d"].numpy(),
+            "num_points": x["num_points"].numpy()})
+    if not parts:
+        raise EvaluationError(f"{data_dir}/{split}: the split holds no readable example")
+    return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}

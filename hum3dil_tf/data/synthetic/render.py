@@ -6,8 +6,8 @@ depth order, the ground and the background come out exact and hole-free, and the
 by the number of pixels (capped by the caller), not by surface area. Tile culling in
 `raycast.first_hit` tests each solid only against the 8 x 8 pixel tiles it can reach.
 
-Shading: albedo x (sky ambient + sun Lambert, with the shadows the pedestrian casts on
-themselves and the ground), sky gradient where nothing is hit, haze with distance; then
+Shading: albedo x (sky ambient + sun Lambert, with the shadow the pedestrian casts on the ground
+and on objects nearby), sky gradient where nothing is hit, haze with distance; then
 exposure, white balance, defocus blur and sensor noise.
 """
 
@@ -49,7 +49,7 @@ def _sky(lighting, directions):
 def _in_shadow(casters, points, normals, sun):
     """Boolean [n]: whether casters block the sun from points [n, 3] (normals [n, 3]).
 
-    Only the pedestrian and their props cast shadows (on themselves and the ground). Rays that
+    Only the pedestrian and their props cast shadows, on the rest of the scene. Rays that
     miss the casters' common bounding sphere are settled at once; the rest are cast in groups
     of 64 consecutive (so nearby) pixels."""
     spheres = np.array([c.sphere for c in casters])
@@ -83,7 +83,7 @@ def _shade(scene, origins, directions):
 
     sun = lighting.sun_direction
     lambert = np.clip(normals @ sun, 0.0, 1.0)
-    lit = np.flatnonzero(hit & (lambert > 0))
+    lit = np.flatnonzero(hit & (lambert > 0) & (index >= scene.num_person_solids))
     shadowed = _in_shadow(scene.solids[:scene.num_person_solids], points[lit], normals[lit], sun)
     lambert[lit[shadowed]] = 0.0
     light = (lighting.ambient_rgb * (0.65 + 0.35 * normals[:, 2:3])

@@ -1,0 +1,81 @@
+"""Helpers shared by the benchmarks: the machine, wall-clock timing, the dense matmul rate,
+tables and JSON files."""
+
+import datetime
+import json
+import os
+import platform
+import time
+
+import numpy as np
+import tensorflow as tf
+
+MATMUL_SIZE = 2048
+
+
+def machine():
+    """The machine and software the figures come from: CPU model, cores usable, date (UTC),
+    library versions and GPUs seen by TensorFlow."""
+    cpu_model = platform.processor() or "unknown"
+    if os.path.exists("/proc/cpuinfo"):
+        with open("/proc/cpuinfo") as f:
+            names = [line.split(":", 1)[1].strip() for line in f if line.startswith("model name")]
+        cpu_model = names[0] if names else cpu_model
+    import keras  # imported here: only for its version
+    return {"cpu_model": cpu_model, "cpu_cores": len(os.sched_getaffinity(0)),
+            "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "python": platform.python_version(), "tensorflow": tf.__version__,
+            "keras": keras.__version__,
+            "gpus": [device.name for device in tf.config.list_physical_devices("GPU")]}
+
+
+def time_calls(function, repeats, warmup=1):
+    """Wall-clock seconds [repeats] of function() after `warmup` untimed calls. function must
+    return only when its work is done (e.g. by fetching its result as NumPy)."""
+    for _ in range(warmup):
+        function()
+    seconds = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        seconds.append(time.perf_counter() - start)
+    return np.array(seconds)
+
+
+def percentiles_ms(seconds):
+    """{"p50", "p90"} of a sample of durations (s), in ms."""
+    return {"p50": float(np.percentile(seconds, 50) * 1e3),
+            "p90": float(np.percentile(seconds, 90) * 1e3)}
+
+
+def matmul_gflops(size=MATMUL_SIZE, repeats=10):
+    """The machine's dense float32 matmul rate (GFLOP/s): the best of `repeats` timed
+    tf.linalg.matmul of two size x size matrices (2 size^3 FLOPs each)."""
+    rng = np.random.default_rng(0)
+    a, b = (tf.constant(rng.standard_normal((size, size)), tf.float32) for _ in range(2))
+    product = tf.function(tf.linalg.matmul)
+    seconds = time_calls(lambda: product(a, b).numpy(), repeats, warmup=2)
+    return 2 * size**3 / seconds.min() / 1e9
+
+
+def print_table(rows, columns):
+    """Prints rows (dicts) as an aligned table; columns: (key, header, format) triples,
+    format a str.format spec such as ".1f"; None values print as '-'."""
+    cells = [[header for _, header, _ in columns]]
+    for row in rows:
+        cells.append(["-" if row.get(key) is None else format(row[key], spec)
+                      for key, _, spec in columns])
+    widths = [max(len(line[i]) for line in cells) for i in range(len(columns))]
+    for i, line in enumerate(cells):
+        print("  ".join(cell.rjust(width) if i and j else cell.ljust(width)
+                        for j, (cell, width) in enumerate(zip(line, widths))))
+
+
+def write_json(path, figures):
+    """Writes figures (a JSON-compatible dict) to path, creating its folder."""
+    folder = os.path.dirname(path)
+    if folder:
+        os.makedirs(folder, exist_ok=True)
+    with open(path, "w") as f:
+        json.dump(figures, f, indent=1)
+        f.write("\n")

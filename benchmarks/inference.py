@@ -1,0 +1,274 @@
+"""Inference benchmark of the HUM3DIL network: latency, throughput, FLOPs and efficiency.
+
+python -m benchmarks.inference [--preset paper] [--batch 32] [--repeats 20] [--json PATH]
+
+Runtimes (RUNTIMES), all on the same randomly initialised model:
+  keras        model.predict_on_batch (Keras' compiled tf.function, no XLA)
+  xla          tf.function(model, jit_compile=True)
+  saved_model  the exported `serving_default` signature (hum3dil_tf.export), preprocessing in
+               the graph
+  onnxruntime  its tf2onnx conversion on ONNX Runtime's CPU execution provider
+keras and xla take the model's input dict (docs/CONTRACTS.md), made beforehand by the serving
+graph's own preprocessing (hum3dil_tf.export.preprocess); saved_model and onnxruntime take the
+raw serving inputs. The inputs are pedestrians from the packaged rig (hum3dil_tf.serve.rig_rows)
+with --points LiDAR points, which the serving graph pads to max_points.
+
+Latency: batch 1, --repeats calls, median and 90th percentile. Throughput: batch --batch,
+examples/s over the median of --batch-repeats calls.
+
+FLOPs are counted on the model's TensorFlow graph at the benchmarked shapes: 2 per
+multiply-add of every matrix product, einsum and convolution op (CONTRACTION_OPS). Elementwise
+work (activations, normalisation, softmax, masking, the camera model) is not counted, so
+efficiency = counted FLOPs x examples/s / the dense float32 matmul rate measured in the same
+run (benchmarks.common.matmul_gflops) is the share of the machine's matmul speed the network
+turns into useful products.
+
+Cost that follows the points (`points_scaling`): batch-1 latency of the keras and xla runtimes
+for pedestrians with POINT_COUNTS points, once padded to max_points with a mask (what the
+serving graph computes) and once with N = the point count (no padding tokens), and the largest
+|difference| between the two outputs.
+"""
+
+import argparse
+import os
+import re
+import tempfile
+
+import numpy as np
+import onnxruntime
+import tensorflow as tf
+
+from benchmarks import common
+from hum3dil_tf import export, serve
+from hum3dil_tf.config import get_preset
+from hum3dil_tf.model import build_model
+
+RUNTIMES = ("keras", "xla", "saved_model", "onnxruntime")
+POINT_COUNTS = (64, 384, 1024)
+MEAN_WOD_POINTS = 384
+CONTRACTION_OPS = ("MatMul", "BatchMatMul", "BatchMatMulV2", "BatchMatMulV3", "Einsum", "Conv2D")
+MODEL_OUTPUTS = ("keypoints_3d_box", "keypoints_3d", "keypoints_2d")
+
+
+def serving_inputs(config, batch_size, num_points, seed=0):
+    """Serving inputs (NumPy, hum3dil_tf.serve.INPUT_SPECS) of batch_size rig pedestrians with
+    num_points points each and crops of twice the model's crop size."""
+    rows = serve.rig_rows(batch_size, num_points,
+                          image_size_px=(2 * config.crop_height_px, 2 * config.crop_width_px),
+                          seed=seed)
+    return serve.stack_rows(rows)
+
+
+def model_inputs(config, serving, num_points=None):
+    """The model's input dict made by the serving graph's preprocessing (points padded to
+    max_points); with num_points, cut to the first num_points point rows (N = num_points;
+    select_points keeps the real points first and in order)."""
+    inputs = export.preprocess({k: tf.constant(v) for k, v in serving.items()}, config)
+    if num_points is not None:
+        inputs.update(points_box=inputs["points_box"][:, :num_points],
+                      points_mask=inputs["points_mask"][:, :num_points])
+    return {key: tf.identity(value) for key, value in inputs.items()}
+
+
+def _contraction_flops(op):
+    """FLOPs (2 per multiply-add) of one contraction op with static shapes."""
+    output = op.outputs[0].shape
+    if op.type == "Einsum":
+        inputs_spec = op.get_attr("equation").decode().split("->")[0].split(",")
+        sizes = {}
+        for spec, tensor in zip(inputs_spec, op.inputs):
+            sizes.update(zip(spec, tensor.shape.as_list()))
+        return 2 * int(np.prod(list(sizes.values()), dtype=np.int64))
+    if op.type == "Conv2D":
+        kernel_h, kernel_w, channels_in, _ = op.inputs[1].shape.as_list()
+        return 2 * output.num_elements() * kernel_h * kernel_w * channels_in
+    a = op.inputs[0].shape
+    transposed = op.get_attr("transpose_a" if op.type == "MatMul" else "adj_x")
+    inner = a[-2] if transposed else a[-1]
+    return 2 * output.num_elements() * inner
+
+
+def _part(op_name):
+    """Which part of the network an op belongs to, from its name scope."""
+    scopes = op_name.split("/")
+    if "unet" in scopes:
+        return "unet"
+    if "backbone" in scopes:
+        return "backbone_attention" if re.search(r"attention/einsum", op_name) else "backbone_dense"
+    return "other"
+
+
+def count_flops(model, inputs):
+    """{part: FLOPs} of model(inputs) over the whole batch, counted on its traced graph
+    (CONTRACTION_OPS, module docstring), and "total"."""
+    specs = {key: tf.TensorSpec(value.shape, value.dtype) for key, value in inputs.items()}
+    graph = tf.function(lambda x: model(x, training=False)).get_concrete_function(specs).graph
+    flops = dict.fromkeys(("unet", "backbone_dense", "backbone_attention", "other"), 0)
+    for op in graph.get_operations():
+        if op.type in CONTRACTION_OPS:
+            if not op.outputs[0].shape.is_fully_defined():
+                raise ValueError(f"{op.name}: shape {op.outputs[0].shape} is not static")
+            flops[_part(op.name)] += _contraction_flops(op)
+    flops["total"] = sum(flops.values())
+    return flops
+
+
+def keras_runner(model):
+    """inputs -> outputs (NumPy) through model.predict_on_batch."""
+    return model.predict_on_batch
+
+
+def xla_runner(model):
+    """inputs -> outputs (NumPy) through a jit-compiled tf.function (one compile per shape)."""
+    compiled = tf.function(lambda x: model(x, training=False), jit_compile=True)
+    return lambda inputs: {k: v.numpy() for k, v in compiled(inputs).items()}
+
+
+def saved_model_runner(saved_model_dir):
+    """serving inputs -> outputs (NumPy) through the SavedModel's serving_default."""
+    signature = tf.saved_model.load(saved_model_dir).signatures[serve.SIGNATURE_NAME]
+    return lambda inputs: {k: v.numpy() for k, v in signature(
+        **{name: tf.constant(value) for name, value in inputs.items()}).items()}
+
+
+def onnx_runner(onnx_path):
+    """serving inputs -> outputs (NumPy) through ONNX Runtime (CPU, one thread per core)."""
+    options = onnxruntime.SessionOptions()
+    options.intra_op_num_threads = len(os.sched_getaffinity(0))
+    options.graph_optimization_level = onnxruntime.GraphOptimizationLevel.ORT_ENABLE_ALL
+    session = onnxruntime.InferenceSession(onnx_path, options,
+                                           providers=["CPUExecutionProvider"])
+    return lambda inputs: dict(zip(serve.OUTPUT_NAMES,
+                                   session.run(list(serve.OUTPUT_NAMES), inputs)))
+
+
+def measure_runtime(run, latency_inputs, batch_inputs, batch_size, repeats, batch_repeats):
+    """{latency_ms_p50, latency_ms_p90 (batch 1), throughput_per_s (batch batch_size)}."""
+    latency = common.percentiles_ms(common.time_calls(lambda: run(latency_inputs), repeats))
+    batch_s = np.median(common.time_calls(lambda: run(batch_inputs), batch_repeats))
+    return {"latency_ms_p50": latency["p50"], "latency_ms_p90": latency["p90"],
+            "throughput_per_s": float(batch_size / batch_s)}
+
+
+def points_scaling(model, config, runners, repeats):
+    """Batch-1 latencies with N = the point count and padded to max_points, for each of
+    POINT_COUNTS (those above max_points are skipped), per runtime in runners."""
+    counts = [n for n in POINT_COUNTS if n <= config.max_points]
+    results = {"counts": counts, "max_points": config.max_points}
+    largest_diff = 0.0
+    for name, run in runners.items():
+        rows = []
+        for num_points in counts:
+            serving = serving_inputs(config, 1, num_points, seed=1)
+            padded, variable = model_inputs(config, serving), model_inputs(config, serving,
+                                                                           num_points)
+            padded_out, variable_out = run(padded), run(variable)
+            diffs = {key: float(np.max(np.abs(padded_out[key] - variable_out[key])))
+                     for key in MODEL_OUTPUTS}
+            largest_diff = max(largest_diff, *diffs.values())
+            padded_ms = common.percentiles_ms(common.time_calls(lambda: run(padded), repeats))
+            variable_ms = common.percentiles_ms(
+                common.time_calls(lambda: run(variable), repeats))
+            rows.append({"num_points": num_points,
+                         "latency_ms_p50": variable_ms["p50"],
+                         "latency_ms_p90": variable_ms["p90"],
+                         "latency_ms_p50_padded": padded_ms["p50"],
+                         "gflops_per_example": count_flops(model, variable)["total"] / 1e9,
+                         "max_abs_diff_vs_padded": diffs})
+        by_count = {row["num_points"]: row["latency_ms_p50"] for row in rows}
+        speedup = (by_count[1024] / by_count[MEAN_WOD_POINTS]
+                   if {1024, MEAN_WOD_POINTS} <= by_count.keys() else None)
+        results[name] = {"by_count": rows, "speedup_384_vs_1024": speedup}
+    best = [results[name]["speedup_384_vs_1024"] for name in runners]
+    results["speedup_384_vs_1024"] = None if None in best else max(best)
+    results["max_abs_diff_vs_padded"] = largest_diff
+    return results
+
+
+def run_benchmark(preset, batch_size, num_points, repeats, batch_repeats, work_dir):
+    config = get_preset(preset)
+    matmul_start = common.matmul_gflops()
+    model = build_model(config)
+    serving_1 = serving_inputs(config, 1, num_points)
+    serving_b = serving_inputs(config, batch_size, num_points)
+    inputs_1, inputs_b = model_inputs(config, serving_1), model_inputs(config, serving_b)
+    flops = count_flops(model, inputs_b)
+    flops_per_example = flops["total"] / batch_size
+
+    saved_model_dir = export.save_serving_model(model, os.path.join(work_dir, "hum3dil"))
+    onnx_path = export.save_onnx(saved_model_dir, f"{saved_model_dir}.onnx")
+    runners = {"keras": keras_runner(model), "xla": xla_runner(model),
+               "saved_model": saved_model_runner(saved_model_dir),
+               "onnxruntime": onnx_runner(onnx_path)}
+    figures = {}
+    for name, run in runners.items():
+        model_side = name in ("keras", "xla")
+        small, large = (inputs_1, inputs_b) if model_side else (serving_1, serving_b)
+        print(f"measuring {name} ...", flush=True)
+        figures[name] = measure_runtime(run, small, large, batch_size, repeats, batch_repeats)
+    print("measuring the cost per point count ...", flush=True)
+    scaling = points_scaling(model, config, {k: runners[k] for k in ("keras", "xla")}, repeats)
+    matmul_end = common.matmul_gflops()
+    matmul = max(matmul_start, matmul_end)
+    for name in runners:
+        figures[name]["efficiency"] = (
+            flops_per_example * figures[name]["throughput_per_s"] / (matmul * 1e9))
+    return {
+        "machine": common.machine(), "preset": preset, "batch_size": batch_size,
+        "num_points": num_points, "max_points": config.max_points,
+        "matmul_gflops": matmul, "matmul_gflops_start_end": [matmul_start, matmul_end],
+        "model_gflops_per_example": flops_per_example / 1e9,
+        "model_gflops_per_example_by_part": {k: v / batch_size / 1e9 for k, v in flops.items()},
+        **figures, "points_scaling": scaling,
+    }
+
+
+def print_report(figures):
+    print(f"\n{figures['preset']} preset, {figures['machine']['cpu_cores']} cores "
+          f"({figures['machine']['cpu_model']}); dense float32 matmul "
+          f"{figures['matmul_gflops']:.0f} GFLOP/s; model "
+          f"{figures['model_gflops_per_example']:.2f} GFLOP per example "
+          f"({figures['num_points']} points padded to {figures['max_points']})")
+    print("by part (GFLOP): " + ", ".join(
+        f"{k} {v:.2f}" for k, v in figures["model_gflops_per_example_by_part"].items()))
+    rows = [dict(runtime=name, **figures[name]) for name in RUNTIMES]
+    common.print_table(rows, [
+        ("runtime", "runtime", "s"), ("latency_ms_p50", "batch 1 p50 ms", ".1f"),
+        ("latency_ms_p90", "p90 ms", ".1f"),
+        ("throughput_per_s", f"batch {figures['batch_size']} examples/s", ".2f"),
+        ("efficiency", "efficiency", ".2f")])
+    scaling = figures["points_scaling"]
+    for name in ("keras", "xla"):
+        print(f"\n{name}: batch-1 latency by point count (N = the count, vs padded to "
+              f"{scaling['max_points']})")
+        rows = [dict(row, diff=max(row["max_abs_diff_vs_padded"].values()))
+                for row in scaling[name]["by_count"]]
+        common.print_table(rows, [
+            ("num_points", "points", "d"), ("latency_ms_p50", "p50 ms", ".1f"),
+            ("latency_ms_p90", "p90 ms", ".1f"), ("latency_ms_p50_padded", "padded p50 ms", ".1f"),
+            ("gflops_per_example", "GFLOP", ".2f"), ("diff", "max |diff| vs padded", ".1e")])
+        speedup = scaling[name]["speedup_384_vs_1024"]
+        if speedup is not None:
+            print(f"384 points {speedup:.2f}x faster than 1024")
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.inference")
+    parser.add_argument("--preset", default="paper")
+    parser.add_argument("--batch", type=int, default=32, help="batch size for throughput")
+    parser.add_argument("--points", type=int, default=MEAN_WOD_POINTS,
+                        help="LiDAR points per pedestrian in the runtime comparison")
+    parser.add_argument("--repeats", type=int, default=20, help="timed batch-1 calls")
+    parser.add_argument("--batch-repeats", type=int, default=5, help="timed large-batch calls")
+    parser.add_argument("--json", help="also write the figures to this JSON file")
+    args = parser.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="hum3dil-bench-") as work_dir:
+        figures = run_benchmark(args.preset, args.batch, args.points, args.repeats,
+                                args.batch_repeats, work_dir)
+    print_report(figures)
+    if args.json:
+        common.write_json(args.json, figures)
+
+
+if __name__ == "__main__":
+    main()

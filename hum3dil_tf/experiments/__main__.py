@@ -1,0 +1,141 @@
+"""The paper's experiments on our data (Table 3 and Figure 4, left) under one training budget.
+
+  python -m hum3dil_tf.experiments ablations --preset small --data DIR --steps 600
+  python -m hum3dil_tf.experiments sweep --preset small --data DIR --steps 400 \\
+      --lambdas 0 0.01 0.1 --fracs-3d 0.25 0.5
+
+The budget is a number of steps (--steps, deterministic) or minutes per variant or grid cell
+(--minutes-per-variant: converted once into steps by timing the full model, then the same
+steps for every variant). Results go to --out (Markdown, JSON, PNG); run folders to --runs.
+"""
+
+import argparse
+import dataclasses
+import os
+import sys
+
+from hum3dil_tf import config as configs
+from hum3dil_tf import training
+from hum3dil_tf.evaluation import EvaluationError, check_dataset
+from hum3dil_tf.experiments import ablations, experiment, sweep
+
+DEFAULT_OUT = os.path.join("docs", "experiments")
+DEFAULT_RUNS = os.path.join(training.DEFAULT_RUNS_DIR, "experiments")
+DEFAULT_STEPS = 500
+
+
+def _names(text):
+    names = [name for name in text.split(",") if name]
+    unknown = [name for name in names if name not in ablations.VARIANTS]
+    if not names or unknown:
+        raise argparse.ArgumentTypeError(
+            f"expected a comma-separated subset of {','.join(ablations.VARIANTS)}, got {text!r}")
+    return names
+
+
+def _fraction(text):
+    value = float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a fraction in [0, 1], got {text}")
+    return value
+
+
+def _non_negative(text):
+    value = float(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a value >= 0, got {text}")
+    return value
+
+
+def parse_args(argv=None):
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--preset", choices=sorted(configs.PRESETS), default="small")
+    common.add_argument("--data", help=f"dataset folder (default: {training.DEFAULT_DATA_DIR}, "
+                                       "generated on first use)")
+    budget = common.add_mutually_exclusive_group()
+    budget.add_argument("--steps", type=int, help=f"training steps of each variant or grid "
+                                                  f"cell (default {DEFAULT_STEPS})")
+    budget.add_argument("--minutes-per-variant", type=float,
+                        help="training minutes of each variant or grid cell, converted into "
+                             "steps by timing the full model")
+    common.add_argument("--epochs", type=int, default=1,
+                        help="the steps are split into this many epochs (a val pass and a "
+                             "checkpoint after each, the learning rate decayed once per epoch)")
+    common.add_argument("--batch-size", type=int, default=configs.TrainConfig.batch_size)
+    common.add_argument("--lr", type=float, default=configs.TrainConfig.learning_rate)
+    common.add_argument("--lr-decay", type=float, default=configs.TrainConfig.lr_decay_rate)
+    common.add_argument("--seed", type=int, default=0)
+    common.add_argument("--no-augment", action="store_true")
+    common.add_argument("--out", default=DEFAULT_OUT, help="folder for the result files")
+    common.add_argument("--runs", help=f"folder for the run folders "
+                                       f"(default {DEFAULT_RUNS}/<command>)")
+
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    commands = parser.add_subparsers(dest="command", required=True)
+    ablation = commands.add_parser("ablations", parents=[common],
+                                   help="the Table 3 variants beside the paper's numbers")
+    ablation.add_argument("--variants", type=_names, default=list(ablations.VARIANTS),
+                          help=f"comma-separated subset of {','.join(ablations.VARIANTS)}")
+    ablation.add_argument("--lambda", dest="lambda_2d", type=_non_negative,
+                          default=configs.TrainConfig.lambda_2d,
+                          help="λ of every variant but λ = 0")
+    ablation.add_argument("--frac-3d", type=_fraction, default=configs.TrainConfig.frac_3d)
+    grid = commands.add_parser("sweep", parents=[common],
+                               help="val error over λ x the 3D fraction of each batch")
+    grid.add_argument("--lambdas", type=_non_negative, nargs="+", default=[0.0, 0.01, 0.1])
+    grid.add_argument("--fracs-3d", type=_fraction, nargs="+", default=[0.25, 0.5])
+    grid.set_defaults(lambda_2d=configs.TrainConfig.lambda_2d,
+                      frac_3d=configs.TrainConfig.frac_3d)  # for timing the full model
+    args = parser.parse_args(argv)
+    if args.epochs < 1:
+        parser.error(f"--epochs: expected >= 1, got {args.epochs}")
+    if args.steps is not None and (args.steps < args.epochs or args.steps % args.epochs):
+        parser.error(f"--steps: expected a positive multiple of --epochs ({args.epochs}), "
+                     f"got {args.steps}")
+    if args.minutes_per_variant is not None and args.minutes_per_variant <= 0:
+        parser.error(f"--minutes-per-variant: expected > 0, got {args.minutes_per_variant}")
+    return args
+
+
+def _steps(args, model_config, train_config, data_dir):
+    """Training steps per variant: --steps, or --minutes-per-variant of the full model."""
+    if args.minutes_per_variant is None:
+        return args.steps or DEFAULT_STEPS
+    seconds = experiment.seconds_per_step(model_config, train_config, data_dir)
+    steps = int(args.minutes_per_variant * 60 / seconds) // args.epochs * args.epochs
+    steps = max(steps, args.epochs)
+    print(f"{args.minutes_per_variant:g} min per variant: {steps} steps of the full model "
+          f"({seconds:.3f} s per step, validation and evaluation not included)")
+    return steps
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    model_config = dataclasses.replace(configs.get_preset(args.preset), seed=args.seed)
+    train_config = configs.TrainConfig(
+        lambda_2d=args.lambda_2d, frac_3d=args.frac_3d, batch_size=args.batch_size,
+        epochs=args.epochs, learning_rate=args.lr, lr_decay_rate=args.lr_decay, seed=args.seed,
+        augment=not args.no_augment)
+    runs = args.runs or os.path.join(DEFAULT_RUNS, args.command)
+    try:
+        data_dir = args.data or training.ensure_default_data(seed=args.seed)
+        check_dataset(data_dir)
+        steps = _steps(args, model_config, train_config, data_dir)
+        train_config = dataclasses.replace(train_config, steps_per_epoch=steps // args.epochs)
+        if args.command == "ablations":
+            results = ablations.run_ablations(model_config, train_config, data_dir, runs,
+                                              args.variants)
+            paths = ablations.write_ablations(args.out, results, data_dir, args.preset)
+            print(ablations.ablation_table(results))
+        else:
+            results = sweep.run_sweep(model_config, train_config, data_dir, runs, args.lambdas,
+                                      args.fracs_3d)
+            paths = sweep.write_sweep(args.out, results, data_dir, args.preset)
+    except (EvaluationError, FileNotFoundError, FileExistsError) as error:
+        sys.exit(f"experiments: {error}")
+    print("wrote " + ", ".join(str(p) for p in paths))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,98 @@
+"""One experiment: train a config for a fixed number of steps, evaluate its last checkpoint.
+
+An experiment's folder is a training run folder (hum3dil_tf.training) plus RUN/experiment.json,
+its record: the configs, the data folder, the parameter count, the training time and the
+metrics on val and test of the model after the last step (not RUN/best.keras, which is chosen
+on val). A folder whose experiment.json holds the same configs and data is read back instead
+of trained again, so an interrupted ablation or sweep continues where it stopped.
+"""
+
+import dataclasses
+import json
+import os
+import time
+
+import keras
+
+from hum3dil_tf import evaluation, training
+from hum3dil_tf.data import pipeline
+from hum3dil_tf.model import build_model
+
+RECORD_FILE = "experiment.json"
+SPLITS = ("val", "test")
+METRIC_KEYS = ("mpjpe_3d_cm", "mpjpe_2d_px", "pem_3d_cm", "oks_ap_3d", "num_examples")
+WARMUP_STEPS = 5
+
+
+def _configs(model_config, train_config, data_dir):
+    """The part of a record that identifies the experiment, as JSON would read it back."""
+    return json.loads(json.dumps({"model": dataclasses.asdict(model_config),
+                                  "train": dataclasses.asdict(train_config),
+                                  "data": os.path.abspath(data_dir)}))
+
+
+def run_experiment(model_config, train_config, data_dir, run_dir, verbose=2):
+    """Trains one experiment into run_dir (or reads it back) and returns its record.
+
+    Record: {"model": ModelConfig fields, "train": TrainConfig fields, "data": absolute path,
+    "params": int, "train_seconds": wall time of training.train (steps and per-epoch
+    validation), "val" and "test": {METRIC_KEYS: value or None}}.
+    Raises FileExistsError when run_dir holds another experiment or an unfinished run.
+    """
+    configs = _configs(model_config, train_config, data_dir)
+    path = os.path.join(run_dir, RECORD_FILE)
+    if os.path.exists(path):
+        with open(path) as f:
+            record = json.load(f)
+        if {key: record.get(key) for key in configs} != configs:
+            raise FileExistsError(f"{path}: holds an experiment with other configs or data; "
+                                  "choose another --runs folder")
+        return record
+    start = time.perf_counter()
+    training.train(model_config, train_config, data_dir, run_dir, verbose=verbose)
+    train_seconds = time.perf_counter() - start
+    _, checkpoint = training.last_checkpoint(run_dir)
+    model = evaluation.load_checkpoint(checkpoint)
+    record = dict(configs, params=model.count_params(), train_seconds=train_seconds)
+    for split in SPLITS:
+        summary = evaluation.summarize(evaluation.predict_split(model, data_dir, split))
+        record[split] = {key: summary[key] for key in METRIC_KEYS}
+    evaluation.write_json(path, record)
+    return record
+
+
+def mean_pose_record(model_config, data_dir):
+    """{"val": ..., "test": ...} metrics of evaluation.mean_pose_baseline, for reference."""
+    record = {}
+    for split in SPLITS:
+        summary = evaluation.summarize(
+            evaluation.mean_pose_baseline(data_dir, split, model_config))
+        record[split] = {key: summary[key] for key in METRIC_KEYS}
+    return record
+
+
+def seconds_per_step(model_config, train_config, data_dir, timed_steps=20):
+    """Wall seconds of one training step of model_config on this machine.
+
+    Times `timed_steps` steps of model.fit after WARMUP_STEPS steps that trace the graph.
+    """
+    keras.utils.set_random_seed(train_config.seed)
+    model = build_model(model_config, train_config.lambda_2d)
+    model.compile(optimizer=training.make_optimizer(train_config, timed_steps))
+    dataset = pipeline.build_dataset(
+        data_dir, "train", model_config, train_config.batch_size, training=True,
+        frac_3d=train_config.frac_3d, augment=train_config.augment, seed=train_config.seed)
+    model.fit(dataset, steps_per_epoch=WARMUP_STEPS, epochs=1, verbose=0)
+    start = time.perf_counter()
+    model.fit(dataset, steps_per_epoch=timed_steps, epochs=1, verbose=0)
+    return (time.perf_counter() - start) / timed_steps
+
+
+def describe_budget(train_config):
+    """One sentence on the training budget of train_config (for the result tables)."""
+    t = train_config
+    steps = t.epochs * t.steps_per_epoch
+    return (f"{steps} steps ({t.epochs} epoch{'s' if t.epochs > 1 else ''} of "
+            f"{t.steps_per_epoch}), batch {t.batch_size}, learning rate {t.learning_rate:g} "
+            f"(x{t.lr_decay_rate:g} per epoch), seed {t.seed}, "
+            f"augmentation {'on' if t.augment else 'off'}")

@@ -1,0 +1,87 @@
+"""eval.py and hum3dil_tf.evaluation: table, JSON, predictions, report, clear errors."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import tiny_model_config
+from hum3dil_tf import evaluation, geometry, training
+from hum3dil_tf.config import TrainConfig
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@pytest.fixture(scope="module")
+def run_dir(synthetic_data, tmp_path_factory):
+    run = str(tmp_path_factory.mktemp("run"))
+    training.train(tiny_model_config(), TrainConfig(batch_size=4, epochs=1, steps_per_epoch=2),
+                   synthetic_data, run, verbose=0)
+    return run
+
+
+def _eval(*args):
+    return subprocess.run([sys.executable, os.path.join(REPO, "eval.py"), *args],
+                          capture_output=True, text=True, cwd=REPO, timeout=600)
+
+
+def test_eval_cli_writes_table_json_predictions_and_report(run_dir, synthetic_data, tmp_path):
+    metrics_path, npz_path = tmp_path / "m.json", tmp_path / "p.npz"
+    done = _eval("--split", "test", "--run", run_dir, "--json", str(metrics_path),
+                 "--predictions", str(npz_path), "--out", str(tmp_path / "report"))
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "MPJPE 3D" in done.stdout and "OKS AP 3D" in done.stdout
+    summary = json.loads(metrics_path.read_text())
+    for key in ("mpjpe_3d_cm", "mpjpe_2d_px", "pck_3d", "oks_ap_3d", "per_joint_mpjpe_3d_cm",
+                "num_examples", "num_joints_3d"):
+        assert key in summary, key
+    predictions = np.load(npz_path)
+    n = summary["num_examples"]
+    assert n > 0 and predictions["keypoints_3d_pred"].shape == (n, 14, 3)
+    assert predictions["keypoints_2d_pred"].shape == (n, 14, 2)
+    assert predictions["id"].shape == (n,) and predictions["num_points"].shape == (n,)
+    # The reported MPJPE is the mean labelled-joint error of the saved predictions.
+    labelled = predictions["keypoints_3d_visibility"] > 0
+    errors = np.linalg.norm(predictions["keypoints_3d_pred"] - predictions["keypoints_3d"], axis=-1)
+    assert summary["mpjpe_3d_cm"] == pytest.approx(100 * errors[labelled].mean(), rel=1e-4)
+    for name in ("report.md", "error_vs_distance.png", "error_vs_visible_joints.png",
+                 "gallery.png", "failures.png"):
+        assert (tmp_path / "report" / name).stat().st_size > 0, name
+
+
+def test_labels_in_vehicle_frame_match_the_records(run_dir, synthetic_data):
+    model = evaluation.load_checkpoint(os.path.join(run_dir, "best.keras"))
+    predictions = evaluation.predict_split(model, synthetic_data, "val", batch_size=5)
+    # Vehicle-frame labels survive the box-frame round trip of the pipeline.
+    back = geometry.vehicle_to_box(predictions["keypoints_3d"], predictions["box_3d"]).numpy()
+    again = geometry.box_to_vehicle(back, predictions["box_3d"]).numpy()
+    np.testing.assert_allclose(again, predictions["keypoints_3d"], atol=1e-4)
+    assert len(set(predictions["id"])) == len(predictions["id"])
+
+
+def test_mean_pose_baseline_places_one_pose_in_every_box(synthetic_data):
+    predictions = evaluation.mean_pose_baseline(synthetic_data, "test", tiny_model_config())
+    in_box = geometry.vehicle_to_box(predictions["keypoints_3d_pred"],
+                                     predictions["box_3d"]).numpy()
+    np.testing.assert_allclose(in_box, np.broadcast_to(in_box[:1], in_box.shape), atol=1e-4)
+    summary = evaluation.summarize(predictions)
+    assert 0 < summary["mpjpe_3d_cm"] < 100
+
+
+def test_clear_errors(run_dir, synthetic_data, tmp_path):
+    done = _eval("--checkpoint", str(tmp_path / "missing.keras"), "--data", synthetic_data)
+    assert done.returncode != 0 and "no such file" in done.stderr
+    assert "Traceback" not in done.stderr
+    (tmp_path / "empty" / "test").mkdir(parents=True)
+    (tmp_path / "empty" / "dataset.json").write_text("{}")
+    done = _eval("--run", run_dir, "--data", str(tmp_path / "empty"))
+    assert done.returncode != 0 and "no *.tfrecord" in done.stderr
+    assert "Traceback" not in done.stderr
+    foreign = tmp_path / "foreign.keras"
+    foreign.write_bytes(b"not a keras file")
+    done = _eval("--checkpoint", str(foreign), "--data", synthetic_data)
+    assert done.returncode != 0 and "cannot be loaded" in done.stderr
+    assert "Traceback" not in done.stderr
