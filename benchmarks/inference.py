@@ -47,7 +47,7 @@ RUNTIMES = ("keras", "xla", "saved_model", "onnxruntime")
 POINT_COUNTS = (64, 384, 1024)
 MEAN_WOD_POINTS = 384
 CONTRACTION_OPS = ("MatMul", "BatchMatMul", "BatchMatMulV2", "BatchMatMulV3", "Einsum", "Conv2D")
-MODEL_OUTPUTS = ("keypoints_3d_box", "keypoints_3d", "keypoints_2d")
+OUTPUTS_M = ("keypoints_3d_box", "keypoints_3d")  # compared in m; keypoints_2d in px
 
 
 def serving_inputs(config, batch_size, num_points, seed=0):
@@ -142,12 +142,18 @@ def onnx_runner(onnx_path):
                                    session.run(list(serve.OUTPUT_NAMES), inputs)))
 
 
-def measure_runtime(run, latency_inputs, batch_inputs, batch_size, repeats, batch_repeats):
-    """{latency_ms_p50, latency_ms_p90 (batch 1), throughput_per_s (batch batch_size)}."""
+def measure_runtime(run, latency_inputs, batch_inputs, batch_size, repeats, batch_repeats,
+                    chunk=None):
+    """{latency_ms_p50, latency_ms_p90 (batch 1), throughput_per_s (batch batch_size, sent
+    in calls of `chunk` examples when given)}."""
     latency = common.percentiles_ms(common.time_calls(lambda: run(latency_inputs), repeats))
-    batch_s = np.median(common.time_calls(lambda: run(batch_inputs), batch_repeats))
+    chunk = chunk or batch_size
+    chunks = [{key: value[start:start + chunk] for key, value in batch_inputs.items()}
+              for start in range(0, batch_size, chunk)]
+    batch_s = np.median(common.time_calls(lambda: [run(part) for part in chunks],
+                                          batch_repeats))
     return {"latency_ms_p50": latency["p50"], "latency_ms_p90": latency["p90"],
-            "throughput_per_s": float(batch_size / batch_s)}
+            "throughput_per_s": float(batch_size / batch_s), "examples_per_call": chunk}
 
 
 def points_scaling(model, config, runners, repeats):
@@ -155,7 +161,7 @@ def points_scaling(model, config, runners, repeats):
     POINT_COUNTS (those above max_points are skipped), per runtime in runners."""
     counts = [n for n in POINT_COUNTS if n <= config.max_points]
     results = {"counts": counts, "max_points": config.max_points}
-    largest_diff = 0.0
+    largest_diff = largest_diff_px = 0.0
     for name, run in runners.items():
         rows = []
         for num_points in counts:
@@ -164,8 +170,9 @@ def points_scaling(model, config, runners, repeats):
                                                                            num_points)
             padded_out, variable_out = run(padded), run(variable)
             diffs = {key: float(np.max(np.abs(padded_out[key] - variable_out[key])))
-                     for key in MODEL_OUTPUTS}
-            largest_diff = max(largest_diff, *diffs.values())
+                     for key in (*OUTPUTS_M, "keypoints_2d")}
+            largest_diff = max(largest_diff, *(diffs[key] for key in OUTPUTS_M))
+            largest_diff_px = max(largest_diff_px, diffs["keypoints_2d"])
             padded_ms = common.percentiles_ms(common.time_calls(lambda: run(padded), repeats))
             variable_ms = common.percentiles_ms(
                 common.time_calls(lambda: run(variable), repeats))
@@ -182,6 +189,7 @@ def points_scaling(model, config, runners, repeats):
     best = [results[name]["speedup_384_vs_1024"] for name in runners]
     results["speedup_384_vs_1024"] = None if None in best else max(best)
     results["max_abs_diff_vs_padded"] = largest_diff
+    results["max_abs_diff_vs_padded_2d_px"] = largest_diff_px
     return results
 
 

@@ -5,7 +5,10 @@ python -m benchmarks.synthetic [--num N] [--workers 2] [--seed S] [--json PATH]
 
 The rate counts the examples made and serialized (not written to disk): "total" includes
 starting the worker processes (TensorFlow import, tracing), "steady" starts at the first
-example. Distance is the horizontal distance from the TOP LiDAR to the 3D box centre.
+example. On a machine shared with other work those rates fall short of the machine's, so the
+CPU time of one example, made in this process, is measured too: `workers / cpu_s_per_example`
+is the rate that many otherwise idle cores reach. Distance is the horizontal distance from the
+TOP LiDAR to the 3D box centre.
 """
 
 import argparse
@@ -42,6 +45,16 @@ def measure(num_examples, workers, seed):
     return rates, np.array(distances), np.array(points)
 
 
+def cpu_seconds_per_example(num_examples, seed):
+    """CPU seconds to make and serialize one example in this process (after a warm-up)."""
+    config = generator.SyntheticConfig()
+    specs = generator.plan(num_examples + 2, seed + 1, config)
+    list(generator.serialized_examples(specs[:2], seed + 1, config, workers=1))
+    start = time.process_time()
+    list(generator.serialized_examples(specs[2:], seed + 1, config, workers=1))
+    return (time.process_time() - start) / num_examples
+
+
 def summarize(rates, distances, points, workers):
     bins = []
     for low, high in zip(DISTANCE_BINS_M[:-1], DISTANCE_BINS_M[1:]):
@@ -62,9 +75,13 @@ def main(argv=None):
     parser.add_argument("--json", help="also write the figures to this JSON file")
     args = parser.parse_args(argv)
     summary = summarize(*measure(args.num, args.workers, args.seed), args.workers)
+    cpu_s = cpu_seconds_per_example(min(args.num, 100), args.seed)
+    summary.update(cpu_s_per_example=cpu_s, examples_per_s_idle_cores=args.workers / cpu_s)
     print(f"{summary['examples']} examples, {args.workers} workers: "
           f"{summary['examples_per_s_total']:.1f} examples/s in all, "
           f"{summary['examples_per_s_steady']:.1f} examples/s after start-up")
+    print(f"CPU time {1e3 * cpu_s:.1f} ms an example: {args.workers / cpu_s:.1f} examples/s on "
+          f"{args.workers} idle cores")
     print(f"mean points per pedestrian {summary['mean_points']:.0f} (WOD: ~384) at a mean "
           f"distance of {summary['mean_distance_m']:.1f} m (WOD: ~14.5 m); "
           f"{100 * summary['zero_point_fraction']:.1f}% with no point")

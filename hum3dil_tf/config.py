@@ -75,11 +75,14 @@ class TrainConfig:
             raise ValueError(f"batch_size: expected >= 1, got {self.batch_size}")
 
 
+# "small" uses fourier_sigma 1 instead of the paper's 10: on our synthetic data, with points in
+# metres, it reached a lower validation MPJPE within the same 450 CPU steps (13.7 vs 15.1 cm).
 PRESETS = {
     "paper": ModelConfig(),
     "small": ModelConfig(
         crop_height_px=64, crop_width_px=32, max_points=256, unet_filters=(8, 16, 32, 64),
-        feature_dim=16, fourier_dim=32, embed_dim=64, num_layers=2, num_heads=4, mlp_dim=128),
+        feature_dim=16, fourier_dim=32, fourier_sigma=1.0, embed_dim=64, num_layers=2,
+        num_heads=4, mlp_dim=128),
 }
 
 

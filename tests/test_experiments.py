@@ -1,5 +1,11 @@
-"""python -m hum3dil_tf.experiments: ablation table, λ x 3D-fraction sweep, heatmap."""
+"""hum3dil_tf.experiments: one experiment end to end, the ablation and sweep CLIs, the heatmap.
 
+Training a model costs tens of seconds of graph tracing on a CPU, so one test trains and
+evaluates a real (tiny) experiment, and the CLI tests replace run_experiment by a recorder
+that checks what each variant or grid cell would train.
+"""
+
+import dataclasses
 import json
 import os
 
@@ -10,73 +16,125 @@ import pytest
 from conftest import tiny_model_config
 from hum3dil_tf import config as configs
 from hum3dil_tf.experiments import __main__ as cli
-from hum3dil_tf.experiments import sweep
+from hum3dil_tf.experiments import ablations, experiment, sweep
 
-BUDGET = ["--preset", "tiny", "--steps", "2", "--batch-size", "4", "--lr", "1e-3"]
+BUDGET = ["--preset", "tiny", "--steps", "4", "--epochs", "2", "--batch-size", "4",
+          "--lr", "1e-3"]
+
+
+def test_run_experiment_trains_the_budget_evaluates_and_reads_back(synthetic_data, tmp_path):
+    model_config = tiny_model_config()
+    train_config = configs.TrainConfig(batch_size=4, epochs=1, steps_per_epoch=2,
+                                       learning_rate=1e-3)
+    run = str(tmp_path / "run")
+    record = experiment.run_experiment(model_config, train_config, synthetic_data, run, verbose=0)
+
+    assert record["train"]["steps_per_epoch"] == 2 and record["model"]["embed_dim"] == 16
+    assert record["params"] > 0 and record["train_seconds"] > 0
+    for split in experiment.SPLITS:
+        assert record[split]["num_examples"] > 0
+        assert np.isfinite(record[split]["mpjpe_3d_cm"]) and record[split]["mpjpe_3d_cm"] > 0
+        assert np.isfinite(record[split]["mpjpe_2d_px"])
+    with open(os.path.join(run, experiment.RECORD_FILE)) as f:
+        assert json.load(f) == record
+
+    checkpoint = os.path.join(run, "checkpoints", "epoch-001.keras")
+    written = os.path.getmtime(checkpoint)
+    assert experiment.run_experiment(model_config, train_config, synthetic_data, run) == record
+    assert os.path.getmtime(checkpoint) == written  # read back, not trained again
+    with pytest.raises(FileExistsError, match="other configs"):
+        experiment.run_experiment(model_config, dataclasses.replace(train_config, seed=1),
+                                  synthetic_data, run)
 
 
 @pytest.fixture
-def tiny_preset(monkeypatch):
+def recorded(monkeypatch):
+    """Replaces training by a recorder: cell i gets MPJPE 3D = i + 1 cm, 2D = 10 (i + 1) px."""
     monkeypatch.setitem(configs.PRESETS, "tiny", tiny_model_config())
+    calls = []
+
+    def run_experiment(model_config, train_config, data_dir, run_dir, verbose=2):
+        calls.append({"model": model_config, "train": train_config, "run": run_dir})
+        error = float(len(calls))
+        metrics = {"mpjpe_3d_cm": error, "mpjpe_2d_px": 10 * error, "pem_3d_cm": None,
+                   "oks_ap_3d": None, "num_examples": 8}
+        return {"model": dataclasses.asdict(model_config),
+                "train": dataclasses.asdict(train_config), "data": data_dir,
+                "params": 100 * len(calls), "train_seconds": 2.0, "val": metrics,
+                "test": dict(metrics, mpjpe_3d_cm=error + 0.5)}
+
+    monkeypatch.setattr(ablations, "run_experiment", run_experiment)
+    monkeypatch.setattr(sweep, "run_experiment", run_experiment)
+    monkeypatch.setattr(ablations, "mean_pose_record", lambda config, data: {
+        split: {"mpjpe_3d_cm": 20.0, "mpjpe_2d_px": 30.0} for split in experiment.SPLITS})
+    return calls
 
 
 def _table_rows(md_path):
-    """The first cell of each body row of the Markdown tables in md_path."""
+    """The cells of each row of the Markdown tables in md_path (separator lines left out)."""
     with open(md_path) as f:
-        lines = [line for line in f if line.startswith("| ")]
-    return [line.split("|")[1].strip() for line in lines]
+        return [[cell.strip() for cell in line.split("|")[1:-1]]
+                for line in f if line.startswith("| ")]
 
 
-def test_ablations_cli_writes_the_chosen_variants_beside_the_paper(synthetic_data, tmp_path,
-                                                                   tiny_preset):
-    out, runs = str(tmp_path / "out"), str(tmp_path / "runs")
-    argv = ["ablations", *BUDGET, "--data", synthetic_data, "--variants", "full,no_rgb",
-            "--out", out, "--runs", runs]
-    cli.main(argv)
+def test_ablations_cli_trains_the_chosen_variants_under_one_budget(recorded, synthetic_data,
+                                                                   tmp_path):
+    out, runs = tmp_path / "out", tmp_path / "runs"
+    cli.main(["ablations", *BUDGET, "--data", synthetic_data, "--variants", "full,no_rgb",
+              "--out", str(out), "--runs", str(runs)])
 
-    rows = _table_rows(os.path.join(out, "ablations.md"))
-    assert rows == ["variant", "w/o RGB", "full", "mean training pose (reference)"]  # Table 3 order
-    with open(os.path.join(out, "ablations.md")) as f:
-        text = f.read()
-    assert "| w/o RGB | 8.06 | 11.41 |" in text and "| full | 6.72 | 8.33 |" in text
-    with open(os.path.join(out, "ablations.json")) as f:
-        results = json.load(f)
-    no_rgb, full = results["rows"]
-    assert [no_rgb["variant"], full["variant"]] == ["no_rgb", "full"]
-    assert no_rgb["model"]["use_rgb"] is False and full["model"]["use_rgb"] is True
-    assert no_rgb["params"] < full["params"]  # the U-Net's first convolution loses 3 channels
-    for row in results["rows"]:
-        assert row["train"]["epochs"] * row["train"]["steps_per_epoch"] == 2
-        assert row["train"]["learning_rate"] == 1e-3 and row["train"]["batch_size"] == 4
-        for split in ("val", "test"):
-            assert row[split]["num_examples"] > 0
-            assert np.isfinite(row[split]["mpjpe_3d_cm"]) and np.isfinite(row[split]["mpjpe_2d_px"])
-        assert os.path.exists(os.path.join(runs, row["variant"], "checkpoints", "epoch-001.keras"))
-    assert results["mean_pose"]["val"]["mpjpe_3d_cm"] > 0
-
-    # A finished experiment is read back, not trained again; another budget is refused.
-    checkpoint = os.path.join(runs, "full", "checkpoints", "epoch-001.keras")
-    written = os.path.getmtime(checkpoint)
-    cli.main(argv[:1] + ["--variants", "full"] + argv[1:])
-    assert os.path.getmtime(checkpoint) == written
-    with pytest.raises(SystemExit, match="other configs"):
-        cli.main(argv + ["--seed", "1"])
+    no_rgb, full = recorded  # Table 3's order, whatever the order of --variants
+    assert [no_rgb["run"], full["run"]] == [str(runs / "no_rgb"), str(runs / "full")]
+    assert no_rgb["model"] == dataclasses.replace(full["model"], use_rgb=False)
+    assert no_rgb["train"] == full["train"]
+    assert (full["train"].epochs, full["train"].steps_per_epoch) == (2, 2)
+    assert (full["train"].batch_size, full["train"].learning_rate) == (4, 1e-3)
+    assert _table_rows(out / "ablations.md")[1:] == [
+        ["w/o RGB", "8.06", "11.41", "1.00", "10.00", "1.50", "10.00", "100", "2"],
+        ["full", "6.72", "8.33", "2.00", "20.00", "2.50", "20.00", "200", "2"],
+        ["mean training pose (reference)", "", "", "20.00", "30.00", "20.00", "30.00", "0", ""]]
+    with open(out / "ablations.json") as f:
+        assert [row["variant"] for row in json.load(f)["rows"]] == ["no_rgb", "full"]
 
 
-def test_sweep_cli_writes_the_grid_table_and_heatmap(synthetic_data, tmp_path, tiny_preset):
-    out = str(tmp_path / "out")
+def test_ablations_change_only_their_row_of_table_3(recorded, synthetic_data, tmp_path):
+    cli.main(["ablations", *BUDGET, "--data", synthetic_data, "--out", str(tmp_path)])
+    by_run = {os.path.basename(call["run"]): call for call in recorded}
+    assert list(by_run) == list(ablations.VARIANTS)
+    full = by_run["full"]
+    assert by_run["lambda0"]["train"] == dataclasses.replace(full["train"], lambda_2d=0.0)
+    assert full["train"].lambda_2d == 0.01
+    expected = {"pointnet": {"backbone": "pointnet"}, "pointnet2": {"backbone": "pointnet++"},
+                "no_rgb": {"use_rgb": False}, "no_depth": {"use_depth": False},
+                "no_rff": {"use_rff": False}, "lambda0": {}}
+    for name, changes in expected.items():
+        assert by_run[name]["model"] == dataclasses.replace(full["model"], **changes), name
+
+
+def test_sweep_cli_writes_the_grid_table_and_heatmap(recorded, synthetic_data, tmp_path):
     cli.main(["sweep", *BUDGET, "--data", synthetic_data, "--lambdas", "0", "0.1",
-              "--fracs-3d", "0.5", "--out", out, "--runs", str(tmp_path / "runs")])
+              "--fracs-3d", "0.5", "--out", str(tmp_path)])
 
-    with open(os.path.join(out, "sweep.json")) as f:
-        results = json.load(f)
-    assert results["lambdas"] == [0.0, 0.1] and results["fracs_3d"] == [0.5]
-    assert [[(c["train"]["lambda_2d"], c["train"]["frac_3d"]) for c in row]
-            for row in results["cells"]] == [[(0.0, 0.5)], [(0.1, 0.5)]]
-    rows = _table_rows(os.path.join(out, "sweep.md"))
-    assert rows == ["λ \\ 3D fraction", "0", "0.1", "λ", "0", "0.1"]  # the surface, then all
-    image = matplotlib.image.imread(os.path.join(out, "sweep.png"))
-    assert image.ndim == 3 and image.shape[0] > 100 and image.shape[1] > 100
+    assert [(c["train"].lambda_2d, c["train"].frac_3d) for c in recorded] == [(0, 0.5), (0.1, 0.5)]
+    assert recorded[0]["model"] == recorded[1]["model"]
+    assert recorded[0]["train"] == dataclasses.replace(recorded[1]["train"], lambda_2d=0.0)
+    rows = _table_rows(tmp_path / "sweep.md")
+    assert rows[:3] == [["λ \\ 3D fraction", "0.5"], ["0", "1.00"], ["0.1", "2.00"]]
+    assert [row[:3] for row in rows[4:]] == [["0", "0.5", "1.00"], ["0.1", "0.5", "2.00"]]
+    with open(tmp_path / "sweep.json") as f:
+        assert [[c["val"]["mpjpe_3d_cm"] for c in row] for row in json.load(f)["cells"]] == \
+            [[1.0], [2.0]]
+    image = matplotlib.image.imread(tmp_path / "sweep.png")
+    assert image.ndim == 3 and min(image.shape[:2]) > 100
+
+
+def test_minutes_per_variant_become_one_step_count(recorded, synthetic_data, tmp_path,
+                                                   monkeypatch):
+    monkeypatch.setattr(experiment, "seconds_per_step", lambda *args: 0.7)
+    cli.main(["ablations", "--preset", "tiny", "--minutes-per-variant", "1", "--epochs", "4",
+              "--data", synthetic_data, "--variants", "full,pointnet", "--out", str(tmp_path)])
+    # 60 s / 0.7 s = 85 steps, rounded down to a multiple of the 4 epochs.
+    assert [(c["train"].epochs, c["train"].steps_per_epoch) for c in recorded] == [(4, 21)] * 2
 
 
 def test_heatmap_checks_shapes_and_leaves_missing_cells_blank(tmp_path):
@@ -99,3 +157,8 @@ def test_bad_arguments_name_the_flag(argv, message, capsys):
     with pytest.raises(SystemExit):
         cli.parse_args(argv)
     assert message in capsys.readouterr().err
+
+
+def test_missing_dataset_is_a_message_not_a_traceback(tmp_path):
+    with pytest.raises(SystemExit, match="experiments: .*dataset.json"):
+        cli.main(["ablations", "--data", str(tmp_path / "none"), "--out", str(tmp_path)])

@@ -32,6 +32,9 @@ _KEYPOINT_DEPTH = {
     "right_knee": 0.036, "left_ankle": 0.029, "right_ankle": 0.029,
 }
 
+_GREY = materials.Material("plain", np.array([[0.2, 0.2, 0.22]]), np.zeros((1, 4)))
+_TYRE = materials.Material("plain", np.array([[0.06, 0.06, 0.06]]), np.zeros((1, 4)))
+
 _SKIN_TONES = np.array([[0.96, 0.80, 0.69], [0.89, 0.70, 0.57], [0.78, 0.57, 0.44],
                         [0.62, 0.44, 0.32], [0.45, 0.31, 0.22], [0.29, 0.19, 0.13]])
 _HAIR = np.array([[0.05, 0.04, 0.04], [0.17, 0.10, 0.06], [0.33, 0.21, 0.11],
@@ -453,13 +456,11 @@ def build_body(subject, pose, prop_material=None):
     """
     sk = _Skeleton(subject)
     h, g = sk.height, subject.girth
-    angles = dict(pose.angles)
+    angles = pose.angles
     props = []
-    prop_material = prop_material or materials.Material(
-        "plain", np.array([[0.2, 0.2, 0.22]]), np.zeros((1, 4)))
-    dark = materials.Material("plain", np.array([[0.06, 0.06, 0.06]]), np.zeros((1, 4)))
+    prop_material = prop_material or _GREY
     if pose.kind == "cycling":
-        props, hip, pedals, grips = _bicycle(sk, pose, prop_material, dark)
+        props, hip, pedals, grips = _bicycle(sk, pose, prop_material, _TYRE)
         sk.pelvis = hip
     r_pelvis, r_torso, r_head = _torso(sk, angles)
     feet = {side: _leg_fk(sk, side, r_pelvis, angles) for side in SIDES}
@@ -489,7 +490,7 @@ def build_body(subject, pose, prop_material=None):
         half = pose.carried_size_m / 2
         hand = j[f"{pose.side}_wrist"] + [0, 0, -sk.hand]
         centre = hand + [0, SIDES[pose.side] * 0.02, -half[2]]
-        props.append(raycast.Box(centre, _rz(0.0), half, prop_material))
+        props.append(raycast.Box(centre, np.eye(3), half, prop_material))
     points = {n: j[n] for n in keypoints.LASER_NAMES + ("forehead",)}
     depth = {n: _KEYPOINT_DEPTH[n] * h for n in points}
     body = Body(points, depth, parts, props)

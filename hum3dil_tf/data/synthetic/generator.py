@@ -15,9 +15,10 @@ import multiprocessing
 import os
 
 import numpy as np
+import tensorflow as tf
 import tqdm
 
-from hum3dil_tf import keypoints, rig as rig_lib
+from hum3dil_tf import camera, keypoints, rig as rig_lib
 from hum3dil_tf.data import schema
 from hum3dil_tf.data.synthetic import body, ego, labels, lidar, raycast, render, scene
 
@@ -31,6 +32,7 @@ _OCCLUSION_SLACK_M = 0.04
 _MIN_BOX_HEIGHT_PX = 10.0
 _PLACEMENT_TRIES = 100
 _SUPERSAMPLE_BELOW_PX = 64  # crops this small get 2 x 2 rays a pixel (distant pedestrians)
+_MIN_VISIBLE_WITH_OCCLUDER = 6  # an occluder hiding more is taken out again
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,7 +55,7 @@ class SyntheticConfig:
     min_distance_m: float = 2.0
     max_distance_m: float = 45.0
     mean_distance_m: float = 14.5
-    distance_shape: float = 1.6
+    distance_shape: float = 2.0
     max_speed_mps: float = 15.0
     max_yaw_rate_rad_s: float = 0.3
     box_margin_m: float = 0.15
@@ -85,20 +87,20 @@ def calibration(rig, camera_name):
 
 
 class _Projector:
-    """hum3dil_tf.camera.project_points compiled once (float64 points [N, 3])."""
+    """hum3dil_tf.camera.project_points traced once, for float64 points [N, 3] and one camera."""
 
     def __init__(self):
-        import tensorflow as tf
+        def spec(*shape):
+            return tf.TensorSpec(shape, tf.float64)
 
-        from hum3dil_tf import camera
-
-        def project(points, calib, meta):
-            return camera.project_points(points, calib, meta)
-
-        self._project = tf.function(project, reduce_retracing=True)
+        calib = {"intrinsic": spec(9), "extrinsic": spec(4, 4), "width": spec(),
+                 "height": spec(), "rolling_shutter_direction": spec()}
+        meta = {k: spec() for k in camera.IMAGE_METADATA_KEYS}
+        meta.update(pose=spec(4, 4), frame_pose=spec(4, 4), velocity=spec(6))
+        self._project = tf.function(camera.project_points,
+                                    input_signature=[spec(None, 3), calib, meta])
 
     def __call__(self, points, calib, meta):
-        # Every value as a float64 array: Python scalars would retrace the function.
         calib, meta = ({k: np.asarray(v, np.float64) for k, v in d.items()} for d in (calib, meta))
         uv, depth, valid = self._project(np.asarray(points, np.float64), calib, meta)
         return uv.numpy(), depth.numpy(), valid.numpy()
@@ -164,6 +166,62 @@ def _visibility(the_scene, origins, directions, distance_m, slack_m):
     return np.where(hit < distance_m - slack_m, keypoints.OCCLUDED, keypoints.VISIBLE)
 
 
+def _place(rng, rig, camera_name, posed, calib, meta, config):
+    """Places posed in view of camera_name: (person, heading, position, the amodal 2D box
+    clipped to the image [4], and the projected camera keypoints: uv [14, 2], depth [14],
+    valid [14])."""
+    width, height = calib["width"], calib["height"]
+    camera_centre = calib["extrinsic"][:3, 3]
+    for _ in range(_PLACEMENT_TRIES):
+        xy, _ = _sample_position(rng, rig, camera_name, config)
+        heading = rng.uniform(-np.pi, np.pi)
+        position = np.array([xy[0], xy[1], rng.normal(0.0, 0.05)])
+        person = body.placed(posed, heading, position)
+        outline = np.concatenate([_silhouette_points(person.solids(), camera_centre),
+                                  person.camera_keypoints()])
+        uv, depth, valid = _projector()(outline, calib, meta)
+        if not valid.any():
+            continue
+        full = np.concatenate([uv[valid].min(0), uv[valid].max(0)])
+        box_2d = np.clip(full, 0, [width, height, width, height])
+        # Tall enough, and at least 40% of it inside the image.
+        if (box_2d[3] - box_2d[1] >= _MIN_BOX_HEIGHT_PX and np.prod(
+                np.maximum(box_2d[2:] - box_2d[:2], 0)) >= 0.4 * np.prod(full[2:] - full[:2])):
+            return person, heading, position, box_2d, uv[-14:], depth[-14:], valid[-14:]
+    raise RuntimeError(f"no placement in view of {camera_name} after {_PLACEMENT_TRIES} tries; "
+                       f"check the distance settings of {config}")
+
+
+def _keypoint_visibility(world, person, laser_origin, uv, depth, calib, meta):
+    """VISIBLE or OCCLUDED of the camera keypoints [14] (projected at uv [14, 2], camera depth
+    [14]) and of the laser keypoints [14], by depth tests along the camera's rays through the
+    projected keypoints and the TOP LiDAR's rays to them, allowing for each joint's depth
+    under the skin."""
+    cam_origins, cam_dirs, depth_per_m = render.unit_rays(uv[:, 0], uv[:, 1], calib, meta)
+    laser_dirs = person.laser_keypoints() - laser_origin
+    laser_distance = np.linalg.norm(laser_dirs, axis=-1)
+    slack_2d = np.array([person.depth_m[n] for n in keypoints.CAMERA_NAMES])
+    slack_3d = np.array([person.depth_m[n] for n in keypoints.LASER_NAMES])
+    return _visibility(
+        world, np.stack([cam_origins, np.broadcast_to(laser_origin, laser_dirs.shape)]),
+        np.stack([cam_dirs, laser_dirs / laser_distance[:, None]]),
+        np.stack([depth / depth_per_m, laser_distance]),
+        np.stack([slack_2d / depth_per_m, slack_3d]) + _OCCLUSION_SLACK_M)
+
+
+def _crop(box_2d, width, height, config):
+    """The crop [4] (integer full-image px) around box_2d, the stored image size (width,
+    height) and the rays per pixel along each axis."""
+    size = box_2d[2:] - box_2d[:2]
+    crop = np.concatenate([np.floor(box_2d[:2] - config.crop_margin * size - 2),
+                           np.ceil(box_2d[2:] + config.crop_margin * size + 2)])
+    crop = np.clip(crop, 0, [width, height, width, height])
+    crop_size = crop[2:] - crop[:2]
+    scale = min(1.0, config.max_crop_side_px / crop_size.max())
+    out_size = tuple(max(1, int(round(s * scale))) for s in crop_size)
+    return crop, out_size, 2 if max(out_size) <= _SUPERSAMPLE_BELOW_PX else 1
+
+
 def make_example(spec, seed, config, rig=None):
     """The schema values (NumPy, float64 poses and times) of example spec.index."""
     rig = rig or rig_lib.load_rig()
@@ -174,69 +232,33 @@ def make_example(spec, seed, config, rig=None):
     camera_name = names[rng.choice(len(names), p=list(CAMERA_WEIGHTS.values()))]
     calib = calibration(rig, camera_name)
     width, height = calib["width"], calib["height"]
-    motion = ego.sample_ego(rng, config.max_speed_mps, config.max_yaw_rate_rad_s)
-    meta = ego.image_metadata(rig, camera_name, motion)
-    camera_centre = calib["extrinsic"][:3, 3]
-    project = _projector()
+    meta = ego.image_metadata(rig, camera_name, ego.sample_ego(
+        rng, config.max_speed_mps, config.max_yaw_rate_rad_s))
     posed = body.build_body(subject, body.sample_pose(rng), scene.prop_material(rng))
-    for _ in range(_PLACEMENT_TRIES):
-        xy, _ = _sample_position(rng, rig, camera_name, config)
-        heading = rng.uniform(-np.pi, np.pi)
-        position = np.array([xy[0], xy[1], rng.normal(0.0, 0.05)])
-        person = body.placed(posed, heading, position)
-        outline = np.concatenate([_silhouette_points(person.solids(), camera_centre),
-                                  person.camera_keypoints()])
-        uv, depth, valid = project(outline, calib, meta)
-        if not valid.any():
-            continue
-        full = np.concatenate([uv[valid].min(0), uv[valid].max(0)])
-        box_2d = np.clip(full, 0, [width, height, width, height])
-        area = np.prod(full[2:] - full[:2])
-        if (box_2d[3] - box_2d[1] >= _MIN_BOX_HEIGHT_PX
-                and np.prod(np.maximum(box_2d[2:] - box_2d[:2], 0)) >= 0.4 * area):
-            break
-    else:
-        raise RuntimeError(f"example {spec.index}: no placement in view of {camera_name} after "
-                           f"{_PLACEMENT_TRIES} tries; check the distance settings of {config}")
+    person, heading, position, box_2d, uv_kp, depth_kp, valid_kp = _place(
+        rng, rig, camera_name, posed, calib, meta, config)
     box_3d = _box_3d(posed, heading, position)
-    laser = rig["lasers"]["TOP"]
-    world = scene.sample_scene(rng, person, [camera_centre, laser["extrinsic"][:3, 3]],
+    laser_origin = rig["lasers"]["TOP"]["extrinsic"][:3, 3]
+    world = scene.sample_scene(rng, person, [calib["extrinsic"][:3, 3], laser_origin],
                                position[2], config.occluder_prob, config.clutter_prob)
-    points = lidar.scan(world.solids, rig["lasers"], box_3d, rng, config.box_margin_m)
-
-    # Occlusion: depth tests along the camera's rays through the projected keypoints and the
-    # TOP LiDAR's rays to the 3D keypoints, each with the depth of the joint under the skin.
-    kp3d = person.laser_keypoints()
-    uv_kp, depth_kp, valid_kp = uv[-14:], depth[-14:], valid[-14:]
     in_image = _in_image(uv_kp, valid_kp, width, height)
-    cam_origins, cam_dirs, depth_per_m = render.unit_rays(uv_kp[:, 0], uv_kp[:, 1], calib, meta)
-    laser_origin = laser["extrinsic"][:3, 3]
-    laser_dirs = kp3d - laser_origin
-    laser_distance = np.linalg.norm(laser_dirs, axis=-1)
-    slack_2d = np.array([person.depth_m[n] for n in keypoints.CAMERA_NAMES])
-    slack_3d = np.array([person.depth_m[n] for n in keypoints.LASER_NAMES])
-    vis_2d, vis_3d = _visibility(
-        world, np.stack([cam_origins, np.broadcast_to(laser_origin, laser_dirs.shape)]),
-        np.stack([cam_dirs, laser_dirs / laser_distance[:, None]]),
-        np.stack([depth_kp / depth_per_m, laser_distance]),
-        np.stack([slack_2d / depth_per_m, slack_3d]) + _OCCLUSION_SLACK_M)
+    vis_2d, vis_3d = _keypoint_visibility(world, person, laser_origin, uv_kp, depth_kp, calib,
+                                          meta)
+    if world.num_occluder_solids and np.sum(in_image & (vis_2d == keypoints.VISIBLE)) < \
+            _MIN_VISIBLE_WITH_OCCLUDER:
+        world = world.without_occluder()
+        vis_2d, vis_3d = _keypoint_visibility(world, person, laser_origin, uv_kp, depth_kp,
+                                              calib, meta)
     vis_2d = np.where(in_image, vis_2d, keypoints.NOT_LABELLED)
+    points = lidar.scan(world.solids, rig["lasers"], box_3d, rng, config.box_margin_m)
 
     box_2d = np.concatenate([np.minimum(box_2d[:2], uv_kp[in_image].min(0, initial=np.inf)),
                              np.maximum(box_2d[2:], uv_kp[in_image].max(0, initial=-np.inf))])
-    size = box_2d[2:] - box_2d[:2]
-    crop = np.concatenate([np.floor(box_2d[:2] - config.crop_margin * size - 2),
-                           np.ceil(box_2d[2:] + config.crop_margin * size + 2)])
-    crop = np.clip(crop, 0, [width, height, width, height])
-    crop_size = crop[2:] - crop[:2]
-    scale = min(1.0, config.max_crop_side_px / crop_size.max())
-    out_size = tuple(max(1, int(round(s * scale))) for s in crop_size)
-    supersample = 2 if max(out_size) <= _SUPERSAMPLE_BELOW_PX else 1
+    crop, out_size, supersample = _crop(box_2d, width, height, config)
     image = render.render_crop(world, calib, meta, crop, out_size, rng, supersample)
     jpeg = render.encode_jpeg(image, rng.integers(75, 96))
 
-    offset = ego.sample_global_offset(rng)
-    meta_global = ego.to_global(meta, offset)
+    meta_global = ego.to_global(meta, ego.sample_global_offset(rng))
     zeros = np.zeros(14, np.int64)
     return {
         "id": f"synthetic-{seed}/{spec.index:08d}/0/{camera_name}",
@@ -258,7 +280,7 @@ def make_example(spec, seed, config, rig=None):
         "lidar/points": points.reshape(-1),
         "box/3d": box_3d,
         "box/2d": box_2d,
-        "keypoints/3d": kp3d.reshape(-1) if spec.has_3d else np.zeros(42),
+        "keypoints/3d": person.laser_keypoints().reshape(-1) if spec.has_3d else np.zeros(42),
         "keypoints/3d_visibility": vis_3d if spec.has_3d else zeros,
         "keypoints/2d": uv_kp.reshape(-1) if spec.has_2d else np.zeros(28),
         "keypoints/2d_visibility": vis_2d if spec.has_2d else zeros,
@@ -267,7 +289,10 @@ def make_example(spec, seed, config, rig=None):
 
 def _encode(job):
     spec, seed, config = job
-    return schema.encode_example(make_example(spec, seed, config, _worker_rig()))
+    serialized = schema.encode_example(make_example(spec, seed, config, _worker_rig()))
+    # Protobuf writes map entries (the features) in an order that can change from one process
+    # to the next; deterministic serialization sorts them, so bytes do not depend on workers.
+    return tf.train.Example.FromString(serialized).SerializeToString(deterministic=True)
 
 
 _RIG = None
@@ -282,8 +307,6 @@ def _worker_rig():
 
 def _init_worker():
     """Per worker process: one TensorFlow thread (the workers are the parallelism)."""
-    import tensorflow as tf
-
     tf.config.threading.set_intra_op_parallelism_threads(1)
     tf.config.threading.set_inter_op_parallelism_threads(1)
 
@@ -296,7 +319,11 @@ def serialized_examples(specs, seed, config, workers=2):
     if workers == 1:
         yield from map(_encode, jobs)
         return
-    context = multiprocessing.get_context("spawn")
+    # A fork server that has imported this module (and TensorFlow) once: workers fork from it
+    # ready, instead of each importing TensorFlow (forking this process is unsafe once its
+    # TensorFlow runtime runs).
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload([__name__])
     with context.Pool(workers, initializer=_init_worker) as pool:
         yield from pool.imap(_encode, jobs, chunksize=4)
 
@@ -333,9 +360,6 @@ class _ShardWriters:
     """TFRecord shards of each split, filled in example order."""
 
     def __init__(self, root, counts, per_shard):
-        import tensorflow as tf
-
-        self._tf = tf
         self._root, self._per_shard = root, per_shard
         self._num_shards = {s: math.ceil(c["examples"] / per_shard) for s, c in counts.items()}
         self._written = {s: 0 for s in counts}
@@ -350,7 +374,7 @@ class _ShardWriters:
                 self._open.pop(split).close()
             path = schema.shard_path(os.path.join(self._root, split), split, shard,
                                      self._num_shards[split])
-            self._open[split] = self._tf.io.TFRecordWriter(path)
+            self._open[split] = tf.io.TFRecordWriter(path)
         self._open[split].write(serialized)
         self._written[split] += 1
 

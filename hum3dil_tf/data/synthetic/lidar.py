@@ -4,7 +4,8 @@ inclination limits, 600 steps, 20 m, the half-space in front of each: the car hi
 Like the WOD converter, a pedestrian's points are those of every laser in the enlarged box.
 
 Only the beams and columns that can see the enlarged 3D box are cast. Returns get Gaussian
-range noise and drop out at random, more often at grazing incidence. A sweep is treated as
+range noise and drop out at random, more often at grazing incidence and on dark surfaces (the
+first colour of a solid's material stands for its reflectance). A sweep is treated as
 instantaneous at the frame time, so points are in the frame's vehicle frame.
 """
 
@@ -100,6 +101,7 @@ def scan(solids, lasers, box_3d, rng, margin_m, range_noise_m=0.02, dropout=0.03
     if not directions:
         return np.zeros((0, 3))
     distance, index = raycast.first_hit(solids, np.concatenate(origins), np.concatenate(directions))
+    reflectance = np.array([solid.material.colours[0].mean() for solid in solids])
     points, start = [], 0
     for o, d, ((rows, cols), max_range_m) in zip(origins, directions, ranges):
         end = start + len(d)
@@ -113,7 +115,8 @@ def scan(solids, lasers, box_3d, rng, margin_m, range_noise_m=0.02, dropout=0.03
         origin = o[0, 0]
         surface = origin + t[:, None] * unit
         cos_incidence = np.abs(np.einsum("ij,ij->i", raycast.hit_normals(solids, k, surface), unit))
-        keep = rng.random(len(t)) >= dropout + 0.15 * (1 - cos_incidence) ** 2
+        drop = dropout + 0.15 * (1 - cos_incidence) ** 2 + 0.15 * (1 - reflectance[k]) ** 2
+        keep = rng.random(len(t)) >= drop
         noisy = t + rng.normal(0, range_noise_m, len(t))
         points.append((origin + noisy[:, None] * unit)[keep])
     points = np.concatenate(points)

@@ -1,7 +1,8 @@
 """Surface appearance: procedural albedo textures for the solids of a synthetic scene.
 
-Colours are linear RGB in [0, 1]. A texture is a function of the hit point, in the world frame
-(clothing, ground, foliage) or in the solid's local frame (faces, facades, cars).
+Colours are RGB in [0, 1] (the renderer multiplies them by the light). A texture is a function
+of the hit point, in the world frame (clothing, ground, foliage) or in the solid's local frame
+(faces, facades, cars).
 """
 
 import dataclasses
@@ -13,9 +14,14 @@ KINDS = ("plain", "stripes", "pattern", "head", "facade", "car", "ground")
 
 @dataclasses.dataclass
 class Material:
-    """kind: one of KINDS; colours [k, 3]; waves [n, 4]: spatial frequencies (rad/m) and phases
-    of the noise; scale_m: pattern size (stripe period, window spacing); axis [3]: pattern
-    direction (stripes across it, lane markings along it)."""
+    """kind: one of KINDS; colours [k, 3] (the first stands for the whole surface where one
+    colour is needed, e.g. LiDAR reflectance); waves [n, 4]: spatial frequencies (rad/m) and
+    phases of the noise; scale_m: the pattern's size: stripe period ("stripes"), window spacing
+    ("facade"), box height ("car"), lane unit ("ground"), or the hairline's height on the unit
+    sphere ("head"); axis [3]: stripes run across it, lane markings along it.
+
+    Colours by kind: plain, stripes, pattern: 1-2 fabric colours; head: skin, hair; facade:
+    wall, glass; car: body, glass, tyres; ground: asphalt, markings, sidewalk."""
 
     kind: str
     colours: np.ndarray

@@ -4,6 +4,8 @@ Every solid carries a `material` (any object; the renderer reads it) and a bound
 [4] (centre, radius_m; None when unbounded), and answers
 `intersect(origins [n, 3], directions [n, 3] unit) -> distance_m [n]` (np.inf on a miss; only
 hits in front of the origin count) and `normal(points [n, 3]) -> [n, 3]` (unit, outward).
+Bounded solids also give `extent()`, `support_points(directions)` and
+`moved(rotation, translation)`; ellipsoids and boxes map points `to_local` for textures.
 
 `first_hit` casts bundles of rays. Rays come in tiles ([T, M] rays, e.g. 8 x 8 pixel blocks of
 an image): each solid is tested only against the tiles whose bounding cone meets the solid's

@@ -35,13 +35,19 @@ class Lighting:
 @dataclasses.dataclass
 class Scene:
     """solids: the pedestrian's body parts first (num_body_parts of them), then their props
-    (num_person_solids in all), then everything else; ground_z_m: height of the ground plane."""
+    (num_person_solids in all), then the surroundings, and last the num_occluder_solids of an
+    occluder placed between the camera and the person; ground_z_m: height of the ground."""
 
     solids: list
     num_body_parts: int
     num_person_solids: int
+    num_occluder_solids: int
     ground_z_m: float
     lighting: Lighting
+
+    def without_occluder(self):
+        keep = len(self.solids) - self.num_occluder_solids
+        return dataclasses.replace(self, solids=self.solids[:keep], num_occluder_solids=0)
 
 
 def _plain(rng, rgb, frequency=8.0):
@@ -66,22 +72,24 @@ def prop_material(rng):
 def sample_lighting(rng):
     """Sun, overcast or dusk light."""
     condition = rng.choice(["sun", "overcast", "dusk"], p=[0.55, 0.33, 0.12])
-    elevation = {"sun": rng.uniform(0.25, 1.2), "overcast": 1.0, "dusk": rng.uniform(0.05, 0.2)}
-    azimuth = rng.uniform(-np.pi, np.pi)
-    el = elevation[condition]
-    direction = np.array([np.cos(el) * np.cos(azimuth), np.cos(el) * np.sin(azimuth), np.sin(el)])
     if condition == "sun":
+        elevation = rng.uniform(0.25, 1.2)
         sun = rng.uniform(0.75, 1.05) * np.array([1.0, 0.96, 0.88])
         ambient = rng.uniform(0.3, 0.45) * np.array([0.85, 0.9, 1.0])
         horizon, zenith = np.array([0.78, 0.85, 0.92]), np.array([0.35, 0.55, 0.85])
     elif condition == "overcast":
+        elevation = 1.0
         sun = rng.uniform(0.05, 0.2) * np.ones(3)
         ambient = rng.uniform(0.6, 0.85) * np.ones(3)
         horizon, zenith = np.array([0.8, 0.8, 0.82]), np.array([0.65, 0.67, 0.7])
     else:
+        elevation = rng.uniform(0.05, 0.2)
         sun = rng.uniform(0.3, 0.55) * np.array([1.0, 0.7, 0.45])
         ambient = rng.uniform(0.15, 0.3) * np.array([0.8, 0.8, 1.0])
         horizon, zenith = np.array([0.85, 0.6, 0.45]), np.array([0.25, 0.3, 0.5])
+    azimuth = rng.uniform(-np.pi, np.pi)
+    direction = np.array([np.cos(elevation) * np.cos(azimuth),
+                          np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
     return Lighting(direction, sun, ambient, horizon, zenith, rng.uniform(150.0, 1500.0))
 
 
@@ -249,6 +257,7 @@ def sample_scene(rng, person, sensors, ground_z, occluder_prob=0.25, clutter_pro
         p = place(0.6, 1.0, 12.0, 6.0)
         if p is not None:
             add_background(_person(rng, p, ground_z))
+    occluder = []
     if rng.random() < occluder_prob:
         # Between the camera and the person, offset sideways so that it hides part of them.
         kind = rng.choice(["car", "street", "person"], p=[0.35, 0.4, 0.25])
@@ -257,10 +266,11 @@ def sample_scene(rng, person, sensors, ground_z, occluder_prob=0.25, clutter_pro
         p = place(radius, near, far, 0.35 + 0.3 * radius) if near < far else None
         if p is not None:
             if kind == "car":
-                others.append(_car(rng, p, np.arctan2(side_dir[1], side_dir[0]), ground_z))
+                occluder = [_car(rng, p, np.arctan2(side_dir[1], side_dir[0]), ground_z)]
             elif kind == "street":
-                others.append(_street_object(rng, p, ground_z))
+                occluder = [_street_object(rng, p, ground_z)]
             else:
-                others += _person(rng, p, ground_z)
+                occluder = _person(rng, p, ground_z)
     parts = person.solids()
-    return Scene(parts + others, len(person.parts), len(parts), ground_z, sample_lighting(rng))
+    return Scene(parts + others + occluder, len(person.parts), len(parts), len(occluder),
+                 ground_z, sample_lighting(rng))

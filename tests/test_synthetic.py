@@ -1,0 +1,281 @@
+"""The synthetic dataset: determinism, schema, labels, splits, sensors and conventions."""
+
+import collections
+import dataclasses
+import json
+import pathlib
+
+import numpy as np
+import pytest
+import tensorflow as tf
+
+from hum3dil_tf import camera, keypoints, rig as rig_lib
+from hum3dil_tf.data import schema, show
+from hum3dil_tf.data.synthetic import (__main__ as cli, body, camera_rays, ego, generator,
+                                       labels, lidar, materials, raycast)
+
+SEED = 7
+NUM = 32
+CONFIG = dataclasses.replace(generator.SyntheticConfig(), val_frac=0.25, test_frac=0.25,
+                             examples_per_subject=4, examples_per_shard=10,
+                             train_mix=(10, 3, 3))
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("synthetic")
+    info = generator.generate_dataset(str(root), NUM, SEED, workers=1, config=CONFIG,
+                                      progress=False)
+    examples = {split: [{k: v.numpy() for k, v in schema.parse_example(r).items()}
+                        for r in tf.data.TFRecordDataset(schema.split_files(str(root), split))]
+                for split in schema.SPLITS}
+    return root, info, examples
+
+
+def _all(examples):
+    return [e for split in schema.SPLITS for e in examples[split]]
+
+
+def _files(root):
+    return {p.relative_to(root): p.read_bytes() for p in sorted(pathlib.Path(root).rglob("*"))
+            if p.is_file()}
+
+
+def test_same_bytes_for_a_seed_whatever_the_workers(dataset, tmp_path):
+    root, _, _ = dataset
+    generator.generate_dataset(str(tmp_path / "two"), NUM, SEED, workers=2, config=CONFIG,
+                               progress=False)
+    assert _files(root) == _files(tmp_path / "two")
+    generator.generate_dataset(str(tmp_path / "other"), 4, SEED + 1, workers=1,
+                               config=dataclasses.replace(CONFIG, val_frac=0.0, test_frac=0.0),
+                               progress=False)
+    other = _files(tmp_path / "other")[pathlib.Path("train/train-00000-of-00001.tfrecord")]
+    assert other != _files(root)[pathlib.Path("train/train-00000-of-00002.tfrecord")]
+
+
+def test_every_field_respects_the_schema(dataset):
+    root, info, examples = dataset
+    for example in _all(examples):
+        for name, (kind, length) in schema.FEATURES.items():
+            value = example[name]
+            if length is None:
+                assert value.ndim == 2 and value.shape[1] == 3, name
+            elif length > 1:
+                assert value.shape == (length,), name
+            if kind == schema.FLOAT:
+                assert np.all(np.isfinite(value)), name
+        width, height = example["camera/width"], example["camera/height"]
+        crop, box_2d = example["image/crop_box"], example["box/2d"]
+        assert 0 <= crop[0] < crop[2] <= width and 0 <= crop[1] < crop[3] <= height
+        assert np.all(box_2d[:2] >= crop[:2]) and np.all(box_2d[2:] <= crop[2:])
+        image = tf.io.decode_jpeg(example["image/encoded"]).numpy()
+        assert image.shape[2] == 3 and max(image.shape[:2]) <= CONFIG.max_crop_side_px
+        crop_aspect = (crop[2] - crop[0]) / (crop[3] - crop[1])
+        assert abs(image.shape[1] / image.shape[0] - crop_aspect) < 0.1 * crop_aspect + 0.05
+        for name in ("keypoints/2d_visibility", "keypoints/3d_visibility"):
+            assert set(example[name]) <= {0, 1, 2}
+        assert example["camera/name"] == rig_lib.CAMERA_IDS[example["id"].decode().split("/")[-1]]
+        assert example["camera/timing"][0] == 0.0  # the schema re-centres times
+        box = example["box/3d"]
+        assert 0.2 < box[3] < 2.5 and 0.2 < box[4] < 2.5 and 0.9 < box[5] < 2.2
+        points = example["lidar/points"]
+        assert lidar.inside_box(points, box, CONFIG.box_margin_m + 1e-4).all()
+    assert json.loads((root / "dataset.json").read_text())["source"] == "synthetic"
+    assert info["counts"]["train"]["examples"] == len(examples["train"])
+
+
+def test_visible_labelled_keypoints_lie_in_the_crop(dataset):
+    _, _, examples = dataset
+    labelled = 0
+    for example in _all(examples):
+        visible = example["keypoints/2d_visibility"] == keypoints.VISIBLE
+        uv = example["keypoints/2d"].reshape(14, 2)[visible]
+        crop = example["image/crop_box"]
+        assert np.all((uv >= crop[:2]) & (uv <= crop[2:]))
+        labelled += visible.sum()
+    assert labelled > 5 * len(_all(examples))
+
+
+def test_keypoints_project_onto_the_body_and_points_onto_the_crop(dataset):
+    """3D keypoints (where both labels exist) project to the 2D keypoints, and the LiDAR
+    points on the person fall inside the crop: one camera model and one frame for all."""
+    _, _, examples = dataset
+    project = generator._projector()
+    for example in examples["val"] + examples["test"]:
+        calibration, metadata = show._calibration_and_metadata(example)
+        joints = example["keypoints/3d"].reshape(14, 3)[:13]
+        uv, _, _ = project(joints, calibration, metadata)
+        labelled = example["keypoints/2d_visibility"][:13] > 0
+        np.testing.assert_allclose(uv[labelled],
+                                   example["keypoints/2d"].reshape(14, 2)[:13][labelled], atol=0.05)
+        # Points in the box proper and off the ground (the enlarged box also holds ground).
+        points = example["lidar/points"].astype(np.float64)
+        box = example["box/3d"]
+        local = lidar.box_frame(points, box)
+        points = points[lidar.inside_box(points, box) & (local[:, 2] > 0.1 - box[5] / 2)]
+        uv, _, valid = project(points, calibration, metadata)
+        size = np.array([example["camera/width"], example["camera/height"]])
+        uv = uv[valid]
+        uv = uv[np.all((uv >= 0) & (uv < size), axis=1)]
+        crop = example["image/crop_box"]
+        if len(uv) >= 10:
+            assert np.all((uv >= crop[:2]) & (uv <= crop[2:]), axis=1).mean() > 0.9
+
+
+def test_mean_points_fall_with_distance():
+    """A standing person straight ahead, ground and laser only: fewer points farther away."""
+    rig = rig_lib.load_rig()
+    rng = np.random.default_rng(0)
+    posed = body.build_body(body.sample_subject(rng), body.Pose("standing", angles={}))
+    ground = raycast.GroundPlane(0.0, materials.Material("plain", np.ones((1, 3)), np.zeros((1, 4))))
+    counts = []
+    for distance in (4.0, 8.0, 16.0, 32.0):
+        person = body.placed(posed, np.pi, [distance + 4.0, 0.0, 0.0])
+        box = generator._box_3d(posed, np.pi, np.array([distance + 4.0, 0.0, 0.0]))
+        counts.append(len(lidar.scan(person.solids() + [ground], rig["lasers"], box, rng, 0.15)))
+    assert all(a > b for a, b in zip(counts, counts[1:])), counts
+    assert counts[-1] > 10
+
+
+def test_points_fall_with_distance_in_the_dataset(dataset):
+    _, _, examples = dataset
+    laser_xy = rig_lib.load_rig()["lasers"]["TOP"]["extrinsic"][:2, 3]
+    distance = np.array([np.linalg.norm(e["box/3d"][:2] - laser_xy) for e in _all(examples)])
+    count = np.array([len(e["lidar/points"]) for e in _all(examples)])
+    near = distance < np.median(distance)
+    assert count[near].mean() > 2 * count[~near].mean()
+    assert 2.0 <= distance.min() and distance.max() <= 45.5
+
+
+def _shoulder_pixels(heading):
+    """Image u of the left and right shoulder of a person 8 m ahead of FRONT, turned to heading."""
+    rig = rig_lib.load_rig()
+    posed = body.build_body(body.sample_subject(np.random.default_rng(1)),
+                            body.Pose("standing", angles={}))
+    person = body.placed(posed, heading, [10.0, 0.0, 0.0])
+    calib = generator.calibration(rig, "FRONT")
+    meta = ego.image_metadata(rig, "FRONT", ego.Ego(0.0, 0.0, 0.0))
+    uv, _, valid = camera.project_points(person.camera_keypoints(), calib, meta)
+    assert valid.numpy().all()
+    names = keypoints.CAMERA_NAMES
+    return uv.numpy()[names.index("left_shoulder"), 0], uv.numpy()[names.index("right_shoulder"), 0]
+
+
+def test_left_and_right_are_the_persons_own():
+    """Seen from behind, a person's left is on the image's left; from the front, on its right."""
+    left, right = _shoulder_pixels(heading=0.0)  # facing away from the car
+    assert left < right - 10
+    left, right = _shoulder_pixels(heading=np.pi)  # facing the car
+    assert left > right + 10
+
+
+def test_left_and_right_in_the_dataset(dataset):
+    _, _, examples = dataset
+    checked = 0
+    names = keypoints.CAMERA_NAMES
+    l, r = names.index("left_shoulder"), names.index("right_shoulder")
+    for example in _all(examples):
+        if not (example["keypoints/2d_visibility"][[l, r]] > 0).all():
+            continue
+        box = example["box/3d"]
+        to_camera = example["camera/extrinsic"].reshape(4, 4)[:2, 3] - box[:2]
+        facing = np.array([np.cos(box[6]), np.sin(box[6])]) @ to_camera / np.linalg.norm(to_camera)
+        uv = example["keypoints/2d"].reshape(14, 2)
+        if facing < -0.7:  # seen from behind
+            assert uv[l, 0] < uv[r, 0]
+            checked += 1
+        elif facing > 0.7:  # seen from the front
+            assert uv[l, 0] > uv[r, 0]
+            checked += 1
+    assert checked >= 3
+
+
+def test_label_mix_and_splits_by_subject(dataset):
+    _, info, examples = dataset
+    subjects = {split: {e["subject_id"] for e in examples[split]} for split in schema.SPLITS}
+    assert not subjects["train"] & subjects["val"]
+    assert not subjects["train"] & subjects["test"]
+    assert not subjects["val"] & subjects["test"]
+    for split in ("val", "test"):
+        for example in examples[split]:
+            assert example["keypoints/2d_visibility"].any() and example["keypoints/3d_visibility"].any()
+    kinds = collections.Counter((bool(e["keypoints/2d_visibility"].any()),
+                                 bool(e["keypoints/3d_visibility"].any())) for e in examples["train"])
+    counts = info["counts"]["train"]
+    assert kinds[(True, False)] == counts["with_2d"] - counts["with_both"]
+    assert kinds[(False, True)] == counts["with_3d"] - counts["with_both"]
+    assert kinds[(True, True)] == counts["with_both"] > 0
+    for example in examples["train"]:
+        if not example["keypoints/3d_visibility"].any():
+            assert not example["keypoints/3d"].any()
+
+
+def test_default_mix_is_whkp():
+    specs = labels.plan(149_683, 0, 0.0, 0.0, 8)
+    counts = labels.counts(specs)["train"]
+    assert counts == {"examples": 149_683, "with_2d": 144_866, "with_3d": 9_472,
+                      "with_both": 4_655}
+    small = labels.counts(labels.plan(20, 0, 0.1, 0.1, 4))
+    assert small["train"]["with_3d"] >= 2 and small["train"]["with_both"] >= 1
+    assert small["val"]["with_both"] == small["val"]["examples"] == 2
+
+
+def test_pixel_rays_invert_project_points():
+    rig = rig_lib.load_rig()
+    rng = np.random.default_rng(0)
+    motion = ego.Ego(speed_mps=15.0, yaw_rate_rad_s=0.3, heading_rad=0.4)
+    for name in ("FRONT", "SIDE_LEFT"):
+        calib = generator.calibration(rig, name)
+        meta = ego.to_global(ego.image_metadata(rig, name, motion), ego.sample_global_offset(rng))
+        u = rng.uniform(0, calib["width"], 50)
+        v = rng.uniform(0, calib["height"], 50)
+        origins, directions = camera_rays.pixel_rays(u, v, calib, meta)
+        depth = rng.uniform(2.0, 40.0, 50)
+        uv, depth_m, valid = camera.project_points(origins + depth[:, None] * directions, calib,
+                                                   meta)
+        assert valid.numpy().all()
+        np.testing.assert_allclose(uv.numpy(), np.stack([u, v], -1), atol=1e-3)
+        np.testing.assert_allclose(depth_m.numpy(), depth, rtol=1e-6)
+
+
+def test_ray_casting_hits_the_analytic_surfaces():
+    material = materials.Material("plain", np.ones((1, 3)), np.zeros((1, 4)))
+    solids = [raycast.Capsule(np.array([5.0, 0, -1]), np.array([5.0, 0, 1]), 0.5, material),
+              raycast.Ellipsoid(np.array([10.0, 3, 0]), np.eye(3), np.array([1.0, 2, 3]), material),
+              raycast.Box(np.array([20.0, -3, 0]), np.eye(3), np.array([1.0, 1, 1]), material)]
+    origins = np.zeros((1, 4, 3))
+    directions = np.array([[[1.0, 0, 0], [10.0, 3, 0], [20.0, -3, 0], [0, 0, 1.0]]])
+    directions /= np.linalg.norm(directions, axis=-1, keepdims=True)
+    distance, index = raycast.first_hit(solids, origins, directions)
+    expected = [4.5, np.hypot(10, 3) - _ellipsoid_offset(), np.hypot(20, 3) * 19 / 20]
+    np.testing.assert_allclose(distance[0, :3], expected, rtol=1e-9)
+    assert list(index[0]) == [0, 1, 2, -1] and np.isinf(distance[0, 3])
+
+
+def _ellipsoid_offset():
+    """Centre-to-surface distance of the ellipsoid above (radii 1, 2) along (10, 3, 0)."""
+    direction = np.array([10.0, 3.0]) / np.hypot(10, 3)
+    return 1.0 / np.hypot(direction[0] / 1.0, direction[1] / 2.0)
+
+
+def test_cli_and_show(tmp_path):
+    out = tmp_path / "cli"
+    cli.main(["--out", str(out), "--num", "4", "--seed", "1", "--workers", "1",
+              "--val-frac", "0.25", "--test-frac", "0.25", "--no-progress"])
+    info = schema.read_dataset_info(str(out))
+    assert info["seed"] == 1 and info["generator_version"] == generator.GENERATOR_VERSION
+    assert sum(c["examples"] for c in info["counts"].values()) == 4
+    png = tmp_path / "samples.png"
+    show.main([str(out), "--split", "train", "--n", "2", "--out", str(png)])
+    assert png.stat().st_size > 10_000
+
+
+def test_bad_arguments_are_named():
+    with pytest.raises(ValueError, match="val_frac"):
+        labels.split_sizes(10, 1.5, 0.1)
+    with pytest.raises(ValueError, match="mean_distance_m"):
+        generator.SyntheticConfig(mean_distance_m=50.0)
+    with pytest.raises(ValueError, match="workers"):
+        list(generator.serialized_examples([], 0, CONFIG, workers=0))
+    with pytest.raises(ValueError, match="kind"):
+        materials.Material("glass", np.ones((1, 3)), np.zeros((1, 4)))
