@@ -44,6 +44,11 @@ from hum3dil_tf.config import get_preset
 from hum3dil_tf.model import build_model
 
 RUNTIMES = ("keras", "xla", "saved_model", "onnxruntime")
+UNPADDED = "xla_unpadded"  # xla with N = the point count: what a variable-N serving path runs
+# ONNX Runtime gets one example per call: tf2onnx lowers the depth map's unsorted_segment_min to
+# an index grid of (B*H*W + 1) x (largest segment) entries, and every undrawn point of the
+# batch shares one segment, so its memory and time grow as B^2 (tens of GB at B = 32).
+ONNX_EXAMPLES_PER_CALL = 1
 POINT_COUNTS = (64, 384, 1024)
 MEAN_WOD_POINTS = 384
 CONTRACTION_OPS = ("MatMul", "BatchMatMul", "BatchMatMulV2", "BatchMatMulV3", "Einsum", "Conv2D")
@@ -156,16 +161,25 @@ def measure_runtime(run, latency_inputs, batch_inputs, batch_size, repeats, batc
             "throughput_per_s": float(batch_size / batch_s), "examples_per_call": chunk}
 
 
+def _latency_ms(run, inputs, repeats):
+    return common.percentiles_ms(common.time_calls(lambda: run(inputs), repeats))
+
+
 def points_scaling(model, config, runners, repeats):
-    """Batch-1 latencies with N = the point count and padded to max_points, for each of
-    POINT_COUNTS (those above max_points are skipped), per runtime in runners."""
+    """Batch-1 latency by point count (POINT_COUNTS up to max_points): keras and xla with
+    N = the count and padded to max_points (and the largest |difference| of their outputs);
+    saved_model, which pads to max_points itself, sent N = the count."""
     counts = [n for n in POINT_COUNTS if n <= config.max_points]
     results = {"counts": counts, "max_points": config.max_points}
     largest_diff = largest_diff_px = 0.0
-    for name, run in runners.items():
-        rows = []
+    for name in ("keras", "xla", "saved_model"):
+        run, rows = runners[name], []
         for num_points in counts:
             serving = serving_inputs(config, 1, num_points, seed=1)
+            if name == "saved_model":
+                rows.append({"num_points": num_points, **{
+                    f"latency_ms_{k}": v for k, v in _latency_ms(run, serving, repeats).items()}})
+                continue
             padded, variable = model_inputs(config, serving), model_inputs(config, serving,
                                                                            num_points)
             padded_out, variable_out = run(padded), run(variable)
@@ -173,60 +187,71 @@ def points_scaling(model, config, runners, repeats):
                      for key in (*OUTPUTS_M, "keypoints_2d")}
             largest_diff = max(largest_diff, *(diffs[key] for key in OUTPUTS_M))
             largest_diff_px = max(largest_diff_px, diffs["keypoints_2d"])
-            padded_ms = common.percentiles_ms(common.time_calls(lambda: run(padded), repeats))
-            variable_ms = common.percentiles_ms(
-                common.time_calls(lambda: run(variable), repeats))
+            variable_ms = _latency_ms(run, variable, repeats)
             rows.append({"num_points": num_points,
                          "latency_ms_p50": variable_ms["p50"],
                          "latency_ms_p90": variable_ms["p90"],
-                         "latency_ms_p50_padded": padded_ms["p50"],
+                         "latency_ms_p50_padded": _latency_ms(run, padded, repeats)["p50"],
                          "gflops_per_example": count_flops(model, variable)["total"] / 1e9,
                          "max_abs_diff_vs_padded": diffs})
         by_count = {row["num_points"]: row["latency_ms_p50"] for row in rows}
         speedup = (by_count[1024] / by_count[MEAN_WOD_POINTS]
                    if {1024, MEAN_WOD_POINTS} <= by_count.keys() else None)
         results[name] = {"by_count": rows, "speedup_384_vs_1024": speedup}
-    best = [results[name]["speedup_384_vs_1024"] for name in runners]
-    results["speedup_384_vs_1024"] = None if None in best else max(best)
+    variable_n = [results[name]["speedup_384_vs_1024"] for name in ("keras", "xla")]
+    results["speedup_384_vs_1024"] = None if None in variable_n else max(variable_n)
     results["max_abs_diff_vs_padded"] = largest_diff
     results["max_abs_diff_vs_padded_2d_px"] = largest_diff_px
     return results
 
 
 def run_benchmark(preset, batch_size, num_points, repeats, batch_repeats, work_dir):
+    """All figures (the JSON written by --json)."""
     config = get_preset(preset)
+    load_start = os.getloadavg()[0]
     matmul_start = common.matmul_gflops()
     model = build_model(config)
-    serving_1 = serving_inputs(config, 1, num_points)
-    serving_b = serving_inputs(config, batch_size, num_points)
-    inputs_1, inputs_b = model_inputs(config, serving_1), model_inputs(config, serving_b)
-    flops = count_flops(model, inputs_b)
-    flops_per_example = flops["total"] / batch_size
+    sizes = (1, batch_size)
+    serving = {b: serving_inputs(config, b, num_points) for b in sizes}
+    padded = {b: model_inputs(config, serving[b]) for b in sizes}
+    unpadded_n = min(num_points, config.max_points)
+    unpadded = {b: model_inputs(config, serving[b], unpadded_n) for b in sizes}
+    flops = count_flops(model, padded[batch_size])
+    flops_unpadded = count_flops(model, unpadded[batch_size])
 
+    print("exporting the SavedModel and ONNX ...", flush=True)
     saved_model_dir = export.save_serving_model(model, os.path.join(work_dir, "hum3dil"))
     onnx_path = export.save_onnx(saved_model_dir, f"{saved_model_dir}.onnx")
     runners = {"keras": keras_runner(model), "xla": xla_runner(model),
                "saved_model": saved_model_runner(saved_model_dir),
                "onnxruntime": onnx_runner(onnx_path)}
+    runs = {name: (runners[name], padded if name in ("keras", "xla") else serving, None,
+                   flops["total"]) for name in RUNTIMES}
+    runs["onnxruntime"] = (runners["onnxruntime"], serving, ONNX_EXAMPLES_PER_CALL,
+                           flops["total"])
+    runs[UNPADDED] = (runners["xla"], unpadded, None, flops_unpadded["total"])
     figures = {}
-    for name, run in runners.items():
-        model_side = name in ("keras", "xla")
-        small, large = (inputs_1, inputs_b) if model_side else (serving_1, serving_b)
+    for name, (run, inputs, chunk, _) in runs.items():
         print(f"measuring {name} ...", flush=True)
-        figures[name] = measure_runtime(run, small, large, batch_size, repeats, batch_repeats)
+        figures[name] = measure_runtime(run, inputs[1], inputs[batch_size], batch_size,
+                                        repeats, batch_repeats, chunk)
     print("measuring the cost per point count ...", flush=True)
-    scaling = points_scaling(model, config, {k: runners[k] for k in ("keras", "xla")}, repeats)
+    scaling = points_scaling(model, config, runners, repeats)
     matmul_end = common.matmul_gflops()
     matmul = max(matmul_start, matmul_end)
-    for name in runners:
+    for name, (_, _, _, batch_flops) in runs.items():
+        figures[name]["gflops_per_example"] = batch_flops / batch_size / 1e9
         figures[name]["efficiency"] = (
-            flops_per_example * figures[name]["throughput_per_s"] / (matmul * 1e9))
+            batch_flops / batch_size * figures[name]["throughput_per_s"] / (matmul * 1e9))
+    figures[UNPADDED]["num_points"] = unpadded_n
     return {
         "machine": common.machine(), "preset": preset, "batch_size": batch_size,
         "num_points": num_points, "max_points": config.max_points,
+        "load_average_start_end": [load_start, os.getloadavg()[0]],
         "matmul_gflops": matmul, "matmul_gflops_start_end": [matmul_start, matmul_end],
-        "model_gflops_per_example": flops_per_example / 1e9,
+        "model_gflops_per_example": flops["total"] / batch_size / 1e9,
         "model_gflops_per_example_by_part": {k: v / batch_size / 1e9 for k, v in flops.items()},
+        "best_runtime": max(RUNTIMES, key=lambda name: figures[name]["efficiency"]),
         **figures, "points_scaling": scaling,
     }
 
@@ -235,29 +260,35 @@ def print_report(figures):
     print(f"\n{figures['preset']} preset, {figures['machine']['cpu_cores']} cores "
           f"({figures['machine']['cpu_model']}); dense float32 matmul "
           f"{figures['matmul_gflops']:.0f} GFLOP/s; model "
-          f"{figures['model_gflops_per_example']:.2f} GFLOP per example "
-          f"({figures['num_points']} points padded to {figures['max_points']})")
-    print("by part (GFLOP): " + ", ".join(
+          f"{figures['model_gflops_per_example']:.2f} GFLOP per example at "
+          f"N = {figures['max_points']} point tokens ({figures['num_points']} points)")
+    print("GFLOP per example by part: " + ", ".join(
         f"{k} {v:.2f}" for k, v in figures["model_gflops_per_example_by_part"].items()))
-    rows = [dict(runtime=name, **figures[name]) for name in RUNTIMES]
+    rows = [dict(runtime=name, **figures[name]) for name in (*RUNTIMES, UNPADDED)]
     common.print_table(rows, [
         ("runtime", "runtime", "s"), ("latency_ms_p50", "batch 1 p50 ms", ".1f"),
         ("latency_ms_p90", "p90 ms", ".1f"),
         ("throughput_per_s", f"batch {figures['batch_size']} examples/s", ".2f"),
+        ("examples_per_call", "examples/call", "d"), ("gflops_per_example", "GFLOP", ".2f"),
         ("efficiency", "efficiency", ".2f")])
+    print(f"{UNPADDED}: xla with N = {figures[UNPADDED]['num_points']} point tokens (no padding)")
     scaling = figures["points_scaling"]
     for name in ("keras", "xla"):
-        print(f"\n{name}: batch-1 latency by point count (N = the count, vs padded to "
+        print(f"\n{name}: batch-1 latency by point count, N = the count (padded: N = "
               f"{scaling['max_points']})")
-        rows = [dict(row, diff=max(row["max_abs_diff_vs_padded"].values()))
+        rows = [dict(row, diff_m=max(row["max_abs_diff_vs_padded"][k] for k in OUTPUTS_M),
+                     diff_px=row["max_abs_diff_vs_padded"]["keypoints_2d"])
                 for row in scaling[name]["by_count"]]
         common.print_table(rows, [
             ("num_points", "points", "d"), ("latency_ms_p50", "p50 ms", ".1f"),
             ("latency_ms_p90", "p90 ms", ".1f"), ("latency_ms_p50_padded", "padded p50 ms", ".1f"),
-            ("gflops_per_example", "GFLOP", ".2f"), ("diff", "max |diff| vs padded", ".1e")])
-        speedup = scaling[name]["speedup_384_vs_1024"]
-        if speedup is not None:
-            print(f"384 points {speedup:.2f}x faster than 1024")
+            ("gflops_per_example", "GFLOP", ".2f"), ("diff_m", "max |diff| 3D m", ".1e"),
+            ("diff_px", "2D px", ".1e")])
+    print("\nsaved_model (pads to max_points itself): batch-1 p50 ms " + ", ".join(
+        f"{row['num_points']} points {row['latency_ms_p50']:.1f}"
+        for row in scaling["saved_model"]["by_count"]))
+    if scaling["speedup_384_vs_1024"] is not None:
+        print(f"384 points {scaling['speedup_384_vs_1024']:.2f}x faster than 1024 (N = the count)")
 
 
 def main(argv=None):

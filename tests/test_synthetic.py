@@ -102,7 +102,7 @@ def test_keypoints_project_onto_the_body_and_points_onto_the_crop(dataset):
     _, _, examples = dataset
     project = generator._projector()
     for example in examples["val"] + examples["test"]:
-        calibration, metadata = show._calibration_and_metadata(example)
+        calibration, metadata = show.calibration_and_metadata(example)
         joints = example["keypoints/3d"].reshape(14, 3)[:13]
         uv, _, _ = project(joints, calibration, metadata)
         labelled = example["keypoints/2d_visibility"][:13] > 0
@@ -127,7 +127,8 @@ def test_mean_points_fall_with_distance():
     rig = rig_lib.load_rig()
     rng = np.random.default_rng(0)
     posed = body.build_body(body.sample_subject(rng), body.Pose("standing", angles={}))
-    ground = raycast.GroundPlane(0.0, materials.Material("plain", np.ones((1, 3)), np.zeros((1, 4))))
+    grey = materials.Material("plain", np.ones((1, 3)), np.zeros((1, 4)))
+    ground = raycast.GroundPlane(0.0, grey)
     counts = []
     for distance in (4.0, 8.0, 16.0, 32.0):
         person = body.placed(posed, np.pi, [distance + 4.0, 0.0, 0.0])
@@ -198,9 +199,11 @@ def test_label_mix_and_splits_by_subject(dataset):
     assert not subjects["val"] & subjects["test"]
     for split in ("val", "test"):
         for example in examples[split]:
-            assert example["keypoints/2d_visibility"].any() and example["keypoints/3d_visibility"].any()
+            assert example["keypoints/2d_visibility"].any()
+            assert example["keypoints/3d_visibility"].any()
     kinds = collections.Counter((bool(e["keypoints/2d_visibility"].any()),
-                                 bool(e["keypoints/3d_visibility"].any())) for e in examples["train"])
+                                 bool(e["keypoints/3d_visibility"].any()))
+                                for e in examples["train"])
     counts = info["counts"]["train"]
     assert kinds[(True, False)] == counts["with_2d"] - counts["with_both"]
     assert kinds[(False, True)] == counts["with_3d"] - counts["with_both"]
@@ -270,7 +273,10 @@ def test_cli_and_show(tmp_path):
     assert png.stat().st_size > 10_000
 
 
-def test_bad_arguments_are_named():
+def test_bad_arguments_are_named(dataset):
+    root, _, _ = dataset
+    with pytest.raises(FileExistsError, match="already holds shards"):
+        generator.generate_dataset(str(root), 4, SEED, workers=1, config=CONFIG, progress=False)
     with pytest.raises(ValueError, match="val_frac"):
         labels.split_sizes(10, 1.5, 0.1)
     with pytest.raises(ValueError, match="mean_distance_m"):

@@ -110,7 +110,10 @@ def encode_example(values):
         else:
             floats = np.asarray(value, np.float32).reshape(-1)
             feature[name] = tf.train.Feature(float_list=tf.train.FloatList(value=floats))
-    return tf.train.Example(features=tf.train.Features(feature=feature)).SerializeToString()
+    example = tf.train.Example(features=tf.train.Features(feature=feature))
+    # Protobuf writes map entries (the features) in an order that can change from one process
+    # to the next; deterministic serialization sorts them, so equal values give equal bytes.
+    return example.SerializeToString(deterministic=True)
 
 
 def _parse_spec():

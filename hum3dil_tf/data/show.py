@@ -18,6 +18,7 @@ from hum3dil_tf import camera, keypoints
 from hum3dil_tf.data import schema
 
 PANEL_IN = 1.9
+DPI = 90
 _LEFT, _RIGHT, _CENTRE = "tab:red", "tab:blue", "tab:green"
 
 
@@ -35,7 +36,8 @@ def load_examples(root, split, count):
     return [{k: v.numpy() for k, v in schema.parse_example(r).items()} for r in records]
 
 
-def _calibration_and_metadata(example):
+def calibration_and_metadata(example):
+    """The calibration and image_metadata dicts of project_points for a parsed example."""
     timing = example["camera/timing"]
     calibration = {
         "intrinsic": example["camera/intrinsic"],
@@ -106,7 +108,7 @@ def draw(examples, path):
         image = tf.io.decode_jpeg(example["image/encoded"]).numpy()
         size = (image.shape[1], image.shape[0])
         crop = example["image/crop_box"]
-        calibration, metadata = _calibration_and_metadata(example)
+        calibration, metadata = calibration_and_metadata(example)
         panels = [figure.add_subplot(grid[row, 4 * col + k]) for k in range(3)]
         for axes in panels:
             axes.imshow(image)
@@ -127,7 +129,7 @@ def draw(examples, path):
         distance = np.linalg.norm(example["box/3d"][:2])
         panels[2].set_title(f"{distance:.1f} m", fontsize=6)
         _draw_3d(figure.add_subplot(grid[row, 4 * col + 3], projection="3d"), example, calibration)
-    figure.savefig(path, dpi=110, bbox_inches="tight")
+    figure.savefig(path, dpi=DPI, bbox_inches="tight")
     return path
 
 

@@ -28,9 +28,9 @@ def undistort(u_px, v_px, intrinsic):
         radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
         u_next = (u_d - (2 * p1 * u * v + p2 * (r2 + 2 * u * u))) / radial
         v_next = (v_d - (p1 * (r2 + 2 * v * v) + 2 * p2 * u * v)) / radial
-        converged = max(np.max(np.abs(u_next - u), initial=0), np.max(np.abs(v_next - v), initial=0))
+        change = max(np.max(np.abs(u_next - u), initial=0), np.max(np.abs(v_next - v), initial=0))
         u, v = u_next, v_next
-        if converged < _UNDISTORT_TOLERANCE:
+        if change < _UNDISTORT_TOLERANCE:
             break
     return u, v
 
@@ -96,7 +96,8 @@ def pixel_rays(u_px, v_px, calibration, image_metadata):
     # (I - A)^-1 = I + (A + A^2) / (1 + |a|^2) for A = t_h W skew-symmetric.
     w_x_d = np.cross(omega_cam, direction_cam)
     w_w_d = np.cross(omega_cam, w_x_d)
-    corrected = direction_cam + (t_h * w_x_d + t_h**2 * w_w_d) / (1 + t_h**2 * (omega_cam @ omega_cam))
+    corrected = direction_cam + (t_h * w_x_d + t_h**2 * w_w_d) / (
+        1 + t_h**2 * (omega_cam @ omega_cam))
     direction_global = corrected @ rotation_global_cam0.T
     origin_global = centre0 + t_h * velocity_cam
 

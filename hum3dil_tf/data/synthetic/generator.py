@@ -70,6 +70,8 @@ class SyntheticConfig:
             raise ValueError(
                 f"distances: expected min_distance_m < mean_distance_m < max_distance_m, got "
                 f"{self.min_distance_m}, {self.mean_distance_m}, {self.max_distance_m}")
+        if self.examples_per_shard < 1:
+            raise ValueError(f"examples_per_shard: expected >= 1, got {self.examples_per_shard}")
         if self.max_crop_side_px < 16:
             raise ValueError(f"max_crop_side_px: expected >= 16, got {self.max_crop_side_px}")
         for name in ("train_mix", "eval_mix"):
@@ -128,7 +130,7 @@ def _silhouette_points(solids, camera_centre):
 
 
 def _sample_position(rng, rig, camera_name, config):
-    """A ground position (x, y) in camera_name's view; its distance from the TOP LiDAR (m)."""
+    """A ground position (x, y) in camera_name's view, off the ego vehicle."""
     cam = rig["cameras"][camera_name]
     axis = cam["extrinsic"][:3, 0]
     camera_yaw = np.arctan2(axis[1], axis[0])
@@ -139,12 +141,15 @@ def _sample_position(rng, rig, camera_name, config):
     mean = (config.mean_distance_m - config.min_distance_m) / span
     b = config.distance_shape * (1 - mean) / mean
     x_min, x_max, half_width = _VEHICLE_KEEP_OUT
-    while True:
+    for _ in range(_PLACEMENT_TRIES):
         distance = config.min_distance_m + span * rng.beta(config.distance_shape, b)
         yaw = camera_yaw + rng.uniform(-1.05, 1.05) * half_fov
         xy = laser_xy + distance * np.array([np.cos(yaw), np.sin(yaw)])
         if not (x_min < xy[0] < x_max and abs(xy[1]) < half_width):
-            return xy, distance
+            return xy
+    raise ValueError(f"distances: no ground position off the ego vehicle in view of "
+                     f"{camera_name} in {_PLACEMENT_TRIES} tries; raise min_distance_m "
+                     f"({config.min_distance_m}) or max_distance_m ({config.max_distance_m})")
 
 
 def _box_3d(posed, heading, position):
@@ -173,7 +178,7 @@ def _place(rng, rig, camera_name, posed, calib, meta, config):
     width, height = calib["width"], calib["height"]
     camera_centre = calib["extrinsic"][:3, 3]
     for _ in range(_PLACEMENT_TRIES):
-        xy, _ = _sample_position(rng, rig, camera_name, config)
+        xy = _sample_position(rng, rig, camera_name, config)
         heading = rng.uniform(-np.pi, np.pi)
         position = np.array([xy[0], xy[1], rng.normal(0.0, 0.05)])
         person = body.placed(posed, heading, position)
@@ -289,10 +294,7 @@ def make_example(spec, seed, config, rig=None):
 
 def _encode(job):
     spec, seed, config = job
-    serialized = schema.encode_example(make_example(spec, seed, config, _worker_rig()))
-    # Protobuf writes map entries (the features) in an order that can change from one process
-    # to the next; deterministic serialization sorts them, so bytes do not depend on workers.
-    return tf.train.Example.FromString(serialized).SerializeToString(deterministic=True)
+    return schema.encode_example(make_example(spec, seed, config, _worker_rig()))
 
 
 _RIG = None
@@ -337,7 +339,10 @@ def plan(num_examples, seed, config):
 
 def generate_dataset(out_dir, num_examples, seed, workers=2, config=None, progress=True):
     """Writes out_dir/{train,val,test}/*.tfrecord and out_dir/dataset.json; returns the info
-    written to dataset.json. Deterministic for a seed whatever the number of workers."""
+    written to dataset.json. Deterministic for a seed whatever the number of workers.
+
+    With workers > 1 the workers import the calling script's main module, as multiprocessing
+    does: call this from under `if __name__ == "__main__":` in a script."""
     config = config or SyntheticConfig()
     specs = plan(num_examples, seed, config)
     counts = labels.counts(specs)
@@ -365,6 +370,9 @@ class _ShardWriters:
         self._written = {s: 0 for s in counts}
         self._open = {}
         for split in schema.SPLITS:
+            if schema.split_files(root, split):
+                raise FileExistsError(f"{os.path.join(root, split)}: already holds shards; "
+                                      f"remove them or write the dataset to another folder")
             os.makedirs(os.path.join(root, split), exist_ok=True)
 
     def write(self, split, serialized):

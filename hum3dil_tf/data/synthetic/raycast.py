@@ -77,7 +77,8 @@ class Capsule:
 
     def extent(self):
         """Axis-aligned bounds (lo [3], hi [3]) in the current frame."""
-        return np.minimum(self.a, self.b) - self.radius_m, np.maximum(self.a, self.b) + self.radius_m
+        r = self.radius_m
+        return np.minimum(self.a, self.b) - r, np.maximum(self.a, self.b) + r
 
     def support_points(self, directions):
         """Points of the surface farthest along each unit direction [k, 3] (both ends)."""

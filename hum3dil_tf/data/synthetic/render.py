@@ -70,7 +70,7 @@ def _in_shadow(casters, points, normals, sun):
 
 
 def _shade(scene, origins, directions):
-    """Linear colour [T, M, 3] of tiled unit rays."""
+    """Colour [T, M, 3] seen along tiled unit rays."""
     lighting = scene.lighting
     distance, index = raycast.first_hit(scene.solids, origins, directions)
     shape = distance.shape
@@ -115,7 +115,7 @@ def render_crop(scene, calibration, metadata, crop_box, size_px, rng, supersampl
 
 
 def _camera_response(colour, rng):
-    """Exposure, white balance, defocus / motion blur and noise; linear -> sRGB-like uint8."""
+    """Auto exposure, white balance error, gamma, defocus blur and sensor noise -> uint8."""
     # Auto exposure towards a random mean level, a white balance error, a gamma.
     target = rng.uniform(0.3, 0.55)
     gain = np.clip(target / max(colour.mean(), 1e-3), 0.6, 3.0) * np.exp(rng.normal(0, 0.05, 3))

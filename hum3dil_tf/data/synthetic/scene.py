@@ -210,7 +210,9 @@ def sample_scene(rng, person, sensors, ground_z, occluder_prob=0.25, clutter_pro
     points = person.points
     targets = np.stack([points["head_center"], (points["left_hip"] + points["right_hip"]) / 2,
                         (points["left_ankle"] + points["right_ankle"]) / 2])
-    keep_out = [(centre, person_radius + 0.15), (camera_centre, 1.5), (np.zeros(3), 3.0)]
+    # The person, the camera, and the ego vehicle (two discs over its footprint).
+    keep_out = [(centre, person_radius + 0.15), (camera_centre, 1.5),
+                (np.array([0.2, 0.0, 0.0]), 2.3), (np.array([2.8, 0.0, 0.0]), 2.3)]
     others = [_ground(rng, ground_z)]
 
     def add_background(solids):
