@@ -7,7 +7,9 @@ Runtimes (RUNTIMES), all on the same randomly initialised model:
   xla          tf.function(model, jit_compile=True)
   saved_model  the exported `serving_default` signature (hum3dil_tf.export), preprocessing in
                the graph
-  onnxruntime  its tf2onnx conversion on ONNX Runtime's CPU execution provider
+  onnxruntime  its tf2onnx conversion on ONNX Runtime's CPU execution provider, sent one
+               example per call (ONNX_EXAMPLES_PER_CALL)
+and UNPADDED, xla with N = the point count instead of max_points point tokens.
 keras and xla take the model's input dict (docs/CONTRACTS.md), made beforehand by the serving
 graph's own preprocessing (hum3dil_tf.export.preprocess); saved_model and onnxruntime take the
 raw serving inputs. The inputs are pedestrians from the packaged rig (hum3dil_tf.serve.rig_rows)
@@ -20,13 +22,13 @@ FLOPs are counted on the model's TensorFlow graph at the benchmarked shapes: 2 p
 multiply-add of every matrix product, einsum and convolution op (CONTRACTION_OPS). Elementwise
 work (activations, normalisation, softmax, masking, the camera model) is not counted, so
 efficiency = counted FLOPs x examples/s / the dense float32 matmul rate measured in the same
-run (benchmarks.common.matmul_gflops) is the share of the machine's matmul speed the network
-turns into useful products.
+run (benchmarks.common.matmul_gflops, the best of a measurement at the start and at the end) is
+the share of the machine's matmul speed that the network turns into useful products.
 
-Cost that follows the points (`points_scaling`): batch-1 latency of the keras and xla runtimes
-for pedestrians with POINT_COUNTS points, once padded to max_points with a mask (what the
-serving graph computes) and once with N = the point count (no padding tokens), and the largest
-|difference| between the two outputs.
+Cost that follows the points (`points_scaling`): batch-1 latency for pedestrians with
+POINT_COUNTS points through keras and xla, once padded to max_points with a mask and once with
+N = the point count, with the largest |difference| between the two outputs; and through
+saved_model sent N = the point count (its graph pads to max_points).
 """
 
 import argparse
@@ -245,7 +247,8 @@ def run_benchmark(preset, batch_size, num_points, repeats, batch_repeats, work_d
             batch_flops / batch_size * figures[name]["throughput_per_s"] / (matmul * 1e9))
     figures[UNPADDED]["num_points"] = unpadded_n
     return {
-        "machine": common.machine(), "preset": preset, "batch_size": batch_size,
+        "machine": common.machine(), "onnxruntime_version": onnxruntime.__version__,
+        "onnx_opset": export.ONNX_OPSET, "preset": preset, "batch_size": batch_size,
         "num_points": num_points, "max_points": config.max_points,
         "load_average_start_end": [load_start, os.getloadavg()[0]],
         "matmul_gflops": matmul, "matmul_gflops_start_end": [matmul_start, matmul_end],

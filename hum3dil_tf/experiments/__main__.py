@@ -90,6 +90,8 @@ def parse_args(argv=None):
     args = parser.parse_args(argv)
     if args.epochs < 1:
         parser.error(f"--epochs: expected >= 1, got {args.epochs}")
+    if args.steps is None and args.minutes_per_variant is None:
+        args.steps = DEFAULT_STEPS
     if args.steps is not None and (args.steps < args.epochs or args.steps % args.epochs):
         parser.error(f"--steps: expected a positive multiple of --epochs ({args.epochs}), "
                      f"got {args.steps}")
@@ -101,7 +103,7 @@ def parse_args(argv=None):
 def _steps(args, model_config, train_config, data_dir):
     """Training steps per variant: --steps, or --minutes-per-variant of the full model."""
     if args.minutes_per_variant is None:
-        return args.steps or DEFAULT_STEPS
+        return args.steps
     seconds = experiment.seconds_per_step(model_config, train_config, data_dir)
     steps = int(args.minutes_per_variant * 60 / seconds) // args.epochs * args.epochs
     steps = max(steps, args.epochs)

@@ -73,8 +73,9 @@ def error_heatmaps(path, lambdas, fracs_3d, panels):
         image = axes.imshow(np.ma.masked_invalid(grid), cmap="viridis_r", aspect="auto")
         figure.colorbar(image, ax=axes)
         for (row, column), value in np.ndenumerate(grid):
-            if np.isfinite(value):
-                axes.text(column, row, f"{value:.2f}", ha="center", va="center", color="white",
+            if np.isfinite(value):  # dark text on the light (low) end of viridis_r
+                color = "black" if image.norm(value) < 0.5 else "white"
+                axes.text(column, row, f"{value:.2f}", ha="center", va="center", color=color,
                           fontsize=9)
         if np.isfinite(grid).any():
             row, column = np.unravel_index(np.nanargmin(grid), shape)
