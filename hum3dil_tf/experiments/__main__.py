@@ -1,7 +1,7 @@
 """The paper's experiments on our data (Table 3 and Figure 4, left) under one training budget.
 
-  python -m hum3dil_tf.experiments ablations --preset small --data DIR --steps 600
-  python -m hum3dil_tf.experiments sweep --preset small --data DIR --steps 400 \\
+  python -m hum3dil_tf.experiments ablations --preset small --data DIR --steps 100 --lr 1e-3
+  python -m hum3dil_tf.experiments sweep --preset small --data DIR --steps 100 --lr 1e-3 \\
       --lambdas 0 0.01 0.1 --fracs-3d 0.25 0.5
 
 The budget is a number of steps (--steps, deterministic) or minutes per variant or grid cell
@@ -70,7 +70,8 @@ def parse_args(argv=None):
     common.add_argument("--runs", help=f"folder for the run folders "
                                        f"(default {DEFAULT_RUNS}/<command>)")
 
-    parser = argparse.ArgumentParser(description=__doc__,
+    parser = argparse.ArgumentParser(prog="python -m hum3dil_tf.experiments",
+                                     description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     commands = parser.add_subparsers(dest="command", required=True)
     ablation = commands.add_parser("ablations", parents=[common],
