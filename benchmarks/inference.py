@@ -33,7 +33,6 @@ saved_model sent N = the point count (its graph pads to max_points).
 
 import argparse
 import os
-import re
 import tempfile
 
 import numpy as np
@@ -101,7 +100,7 @@ def _part(op_name):
     if "unet" in scopes:
         return "unet"
     if "backbone" in scopes:
-        return "backbone_attention" if re.search(r"attention/einsum", op_name) else "backbone_dense"
+        return "backbone_attention" if "attention/einsum" in op_name else "backbone_dense"
     return "other"
 
 
@@ -149,11 +148,16 @@ def onnx_runner(onnx_path):
                                    session.run(list(serve.OUTPUT_NAMES), inputs)))
 
 
+def _latency_ms(run, inputs, repeats):
+    """{"p50", "p90"} in ms of `repeats` calls run(inputs)."""
+    return common.percentiles_ms(common.time_calls(lambda: run(inputs), repeats))
+
+
 def measure_runtime(run, latency_inputs, batch_inputs, batch_size, repeats, batch_repeats,
                     chunk=None):
     """{latency_ms_p50, latency_ms_p90 (batch 1), throughput_per_s (batch batch_size, sent
     in calls of `chunk` examples when given)}."""
-    latency = common.percentiles_ms(common.time_calls(lambda: run(latency_inputs), repeats))
+    latency = _latency_ms(run, latency_inputs, repeats)
     chunk = chunk or batch_size
     chunks = [{key: value[start:start + chunk] for key, value in batch_inputs.items()}
               for start in range(0, batch_size, chunk)]
@@ -161,10 +165,6 @@ def measure_runtime(run, latency_inputs, batch_inputs, batch_size, repeats, batc
                                           batch_repeats))
     return {"latency_ms_p50": latency["p50"], "latency_ms_p90": latency["p90"],
             "throughput_per_s": float(batch_size / batch_s), "examples_per_call": chunk}
-
-
-def _latency_ms(run, inputs, repeats):
-    return common.percentiles_ms(common.time_calls(lambda: run(inputs), repeats))
 
 
 def points_scaling(model, config, runners, repeats):
