@@ -50,14 +50,9 @@ def predict_split(model, data_dir, split, batch_size=32):
     points_depth_m [N,P] (the sampled points projected into the resized crop, NaN where padded).
     Raises EvaluationError when the split is missing or empty.
     """
-    try:
-        dataset = pipeline.build_dataset(data_dir, split, model.config, batch_size,
-                                         training=False)
-    except FileNotFoundError as error:
-        raise EvaluationError(str(error)) from error
     predict = tf.function(lambda x: model(x, training=False))
     parts = []
-    for x, y in dataset:
+    for x, y in _ordered_batches(data_dir, split, model.config, batch_size):
         out = predict({key: x[key] for key in INPUT_KEYS})
         uv_px, depth_m, valid = camera.project_points(
             geometry.box_to_vehicle(x["points_box"], x["box_3d"]),
@@ -65,20 +60,36 @@ def predict_split(model, data_dir, split, batch_size=32):
             {key: x[key] for key in camera.IMAGE_METADATA_KEYS})
         crop_px = _to_crop_px(uv_px, x["crop_box"], model.config)
         shown = (x["points_mask"] > 0) & valid
-        parts.append({
-            "id": x["id"].numpy().astype(str),
-            "keypoints_3d_pred": out["keypoints_3d"].numpy(),
-            "keypoints_3d": geometry.box_to_vehicle(y["keypoints_3d_box"], x["box_3d"]).numpy(),
-            "keypoints_3d_visibility": y["keypoints_3d_visibility"].numpy(),
-            "keypoints_2d_pred": out["keypoints_2d"].numpy(),
-            "keypoints_2d": y["keypoints_2d"].numpy(),
-            "keypoints_2d_visibility": y["keypoints_2d_visibility"].numpy(),
-            "box_3d": x["box_3d"].numpy(), "box_2d": x["box_2d"].numpy(),
-            "num_points": x["num_points"].numpy(),
-            "crops": np.round(x["image"].numpy() * 255).astype(np.uint8),
-            "points_crop_px": np.where(shown[..., None], crop_px, np.nan),
-            "points_depth_m": np.where(shown, depth_m, np.nan),
-        })
+        parts.append(dict(
+            _labels(x, y), keypoints_3d_pred=out["keypoints_3d"].numpy(),
+            keypoints_2d_pred=out["keypoints_2d"].numpy(),
+            crops=np.round(x["image"].numpy() * 255).astype(np.uint8),
+            points_crop_px=np.where(shown[..., None], crop_px, np.nan),
+            points_depth_m=np.where(shown, depth_m, np.nan)))
+    return _concatenate(parts, data_dir, split)
+
+
+def _ordered_batches(data_dir, split, config, batch_size):
+    """One ordered pass of split; EvaluationError when it has no shards."""
+    try:
+        return pipeline.build_dataset(data_dir, split, config, batch_size, training=False)
+    except FileNotFoundError as error:
+        raise EvaluationError(str(error)) from error
+
+
+def _labels(x, y):
+    """The per-example arrays of a batch that do not depend on the predictor."""
+    return {
+        "id": x["id"].numpy().astype(str),
+        "keypoints_3d": geometry.box_to_vehicle(y["keypoints_3d_box"], x["box_3d"]).numpy(),
+        "keypoints_3d_visibility": y["keypoints_3d_visibility"].numpy(),
+        "keypoints_2d": y["keypoints_2d"].numpy(),
+        "keypoints_2d_visibility": y["keypoints_2d_visibility"].numpy(),
+        "box_3d": x["box_3d"].numpy(), "box_2d": x["box_2d"].numpy(),
+        "num_points": x["num_points"].numpy()}
+
+
+def _concatenate(parts, data_dir, split):
     if not parts:
         raise EvaluationError(f"{data_dir}/{split}: the split holds no readable example")
     return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
@@ -203,14 +214,10 @@ def mean_pose_baseline(data_dir, split, config, batch_size=64):
 
     The mean is taken per joint over the labelled 3D joints of the train split. Returns the
     arrays of predict_split for `split` with keypoints_3d_pred set to the placed mean pose
-    (keypoints_2d_pred is the model's projection of it, so the 2D figures stay comparable).
+    (keypoints_2d_pred is its projection through the camera model, as for the network).
     """
     total_m, count = np.zeros((14, 3)), np.zeros((14, 1))
-    try:
-        train = pipeline.build_dataset(data_dir, "train", config, batch_size, training=False)
-    except FileNotFoundError as error:
-        raise EvaluationError(str(error)) from error
-    for _, y in train:
+    for _, y in _ordered_batches(data_dir, "train", config, batch_size):
         labelled = (y["keypoints_3d_visibility"].numpy() > 0)[..., None]
         total_m += (y["keypoints_3d_box"].numpy() * labelled).sum(0)
         count += labelled.sum(0)
@@ -218,26 +225,13 @@ def mean_pose_baseline(data_dir, split, config, batch_size=64):
         raise EvaluationError(f"{data_dir}/train: some joint is never labelled in 3D; "
                               "the mean-pose baseline needs every joint")
     mean_pose_box_m = (total_m / count).astype(np.float32)
-    try:
-        dataset = pipeline.build_dataset(data_dir, split, config, batch_size, training=False)
-    except FileNotFoundError as error:
-        raise EvaluationError(str(error)) from error
     parts = []
-    for x, y in dataset:
+    for x, y in _ordered_batches(data_dir, split, config, batch_size):
         placed = geometry.box_to_vehicle(
             tf.broadcast_to(mean_pose_box_m, [tf.shape(x["box_3d"])[0], 14, 3]), x["box_3d"])
         uv_px, _, _ = camera.project_points(
             placed, {key: x[key] for key in camera.CALIBRATION_KEYS},
             {key: x[key] for key in camera.IMAGE_METADATA_KEYS})
-        parts.append({
-            "id": x["id"].numpy().astype(str),
-            "keypoints_3d_pred": placed.numpy(),
-            "keypoints_3d": geometry.box_to_vehicle(y["keypoints_3d_box"], x["box_3d"]).numpy(),
-            "keypoints_3d_visibility": y["keypoints_3d_visibility"].numpy(),
-            "keypoints_2d_pred": uv_px.numpy(), "keypoints_2d": y["keypoints_2d"].numpy(),
-            "keypoints_2d_visibility": y["keypoints_2d_visibility"].numpy(),
-            "box_3d": x["box_3d"].numpy(), "box_2d": x["box_2d"].numpy(),
-            "num_points": x["num_points"].numpy()})
-    if not parts:
-        raise EvaluationError(f"{data_dir}/{split}: the split holds no readable example")
-    return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+        parts.append(dict(_labels(x, y), keypoints_3d_pred=placed.numpy(),
+                          keypoints_2d_pred=uv_px.numpy()))
+    return _concatenate(parts, data_dir, split)
