@@ -7,13 +7,13 @@ Runtimes (RUNTIMES), all on the same randomly initialised model:
   xla          tf.function(model, jit_compile=True)
   saved_model  the exported `serving_default` signature (hum3dil_tf.export), preprocessing in
                the graph
-  onnxruntime  its tf2onnx conversion on ONNX Runtime's CPU execution provider, sent one
-               example per call (ONNX_EXAMPLES_PER_CALL)
-and UNPADDED, xla with N = the point count instead of max_points point tokens.
+  onnxruntime  its tf2onnx conversion on ONNX Runtime's CPU execution provider
+and PADDED, xla with the point tokens padded to max_points (the fixed-size computation).
 keras and xla take the model's input dict (docs/CONTRACTS.md), made beforehand by the serving
-graph's own preprocessing (hum3dil_tf.export.preprocess); saved_model and onnxruntime take the
-raw serving inputs. The inputs are pedestrians from the packaged rig (hum3dil_tf.serve.rig_rows)
-with --points LiDAR points, which the serving graph pads to max_points.
+graph's own preprocessing (hum3dil_tf.export.preprocess, which keeps as many point tokens as
+the request's largest point count, up to max_points); saved_model and onnxruntime take the raw
+serving inputs. The inputs are pedestrians from the packaged rig (hum3dil_tf.serve.rig_rows)
+with --points LiDAR points each.
 
 Latency: batch 1, --repeats calls, median and 90th percentile. Throughput: batch --batch,
 examples/s over the median of --batch-repeats calls.
@@ -25,10 +25,10 @@ efficiency = counted FLOPs x examples/s / the dense float32 matmul rate measured
 run (benchmarks.common.matmul_gflops, the best of a measurement at the start and at the end) is
 the share of the machine's matmul speed that the network turns into useful products.
 
-Cost that follows the points (`points_scaling`): batch-1 latency for pedestrians with
-POINT_COUNTS points through keras and xla, once padded to max_points with a mask and once with
-N = the point count, with the largest |difference| between the two outputs; and through
-saved_model sent N = the point count (its graph pads to max_points).
+Cost that follows the points (`points_scaling`): batch-1 latency of every runtime for
+pedestrians with POINT_COUNTS points, and the largest |difference| of its outputs from the
+padded computation (keras with the point tokens padded to max_points); keras and xla are also
+timed padded. `speedup_384_vs_1024` is the serving path's (saved_model).
 """
 
 import argparse
@@ -45,15 +45,12 @@ from hum3dil_tf.config import get_preset
 from hum3dil_tf.model import build_model
 
 RUNTIMES = ("keras", "xla", "saved_model", "onnxruntime")
-UNPADDED = "xla_unpadded"  # xla with N = the point count: what a variable-N serving path runs
-# ONNX Runtime gets one example per call: tf2onnx lowers the depth map's unsorted_segment_min to
-# an index grid of (B*H*W + 1) x (largest segment) entries, and every undrawn point of the
-# batch shares one segment, so its memory and time grow as B^2 (tens of GB at B = 32).
-ONNX_EXAMPLES_PER_CALL = 1
+PADDED = "xla_padded"  # xla with max_points point tokens, whatever the point count
+SERVING_PATH = "saved_model"
 POINT_COUNTS = (64, 384, 1024)
 MEAN_WOD_POINTS = 384
 CONTRACTION_OPS = ("MatMul", "BatchMatMul", "BatchMatMulV2", "BatchMatMulV3", "Einsum", "Conv2D")
-OUTPUTS_M = ("keypoints_3d_box", "keypoints_3d")  # compared in m; keypoints_2d in px
+OUTPUT_M, OUTPUT_PX = serve.OUTPUT_NAMES  # keypoints_3d (m), keypoints_2d (px)
 
 
 def serving_inputs(config, batch_size, num_points, seed=0):
@@ -65,14 +62,15 @@ def serving_inputs(config, batch_size, num_points, seed=0):
     return serve.stack_rows(rows)
 
 
-def model_inputs(config, serving, num_points=None):
-    """The model's input dict made by the serving graph's preprocessing (points padded to
-    max_points); with num_points, cut to the first num_points point rows (N = num_points;
-    select_points keeps the real points first and in order)."""
+def model_inputs(config, serving, pad_to=None):
+    """The model's input dict made by the serving graph's preprocessing (as many point tokens
+    as the largest point count, up to max_points); with pad_to, the point tokens padded with
+    masked rows to pad_to."""
     inputs = export.preprocess({k: tf.constant(v) for k, v in serving.items()}, config)
-    if num_points is not None:
-        inputs.update(points_box=inputs["points_box"][:, :num_points],
-                      points_mask=inputs["points_mask"][:, :num_points])
+    if pad_to is not None:
+        extra = [[0, 0], [0, pad_to - inputs["points_box"].shape[1]]]
+        inputs.update(points_box=tf.pad(inputs["points_box"], extra + [[0, 0]]),
+                      points_mask=tf.pad(inputs["points_mask"], extra))
     return {key: tf.identity(value) for key, value in inputs.items()}
 
 
@@ -95,12 +93,15 @@ def _contraction_flops(op):
 
 
 def _part(op_name):
-    """Which part of the network an op belongs to, from its name scope."""
+    """Which part of the network an op belongs to, from its name scope. The attention
+    products (QK^T, weights x V) are the einsums of an encoder layer's own scope
+    (keras.ops.dot_product_attention); its dense layers have scopes of their own."""
     scopes = op_name.split("/")
     if "unet" in scopes:
         return "unet"
     if "backbone" in scopes:
-        return "backbone_attention" if "attention/einsum" in op_name else "backbone_dense"
+        attention = scopes[-3].startswith("layer_") and scopes[-2].startswith("einsum")
+        return "backbone_attention" if attention else "backbone_dense"
     return "other"
 
 
@@ -153,57 +154,53 @@ def _latency_ms(run, inputs, repeats):
     return common.percentiles_ms(common.time_calls(lambda: run(inputs), repeats))
 
 
-def measure_runtime(run, latency_inputs, batch_inputs, batch_size, repeats, batch_repeats,
-                    chunk=None):
-    """{latency_ms_p50, latency_ms_p90 (batch 1), throughput_per_s (batch batch_size, sent
-    in calls of `chunk` examples when given)}."""
+def measure_runtime(run, latency_inputs, batch_inputs, batch_size, repeats, batch_repeats):
+    """{latency_ms_p50, latency_ms_p90 (batch 1), throughput_per_s (batch batch_size)}."""
     latency = _latency_ms(run, latency_inputs, repeats)
-    chunk = chunk or batch_size
-    chunks = [{key: value[start:start + chunk] for key, value in batch_inputs.items()}
-              for start in range(0, batch_size, chunk)]
-    batch_s = np.median(common.time_calls(lambda: [run(part) for part in chunks],
-                                          batch_repeats))
+    batch_s = np.median(common.time_calls(lambda: run(batch_inputs), batch_repeats))
     return {"latency_ms_p50": latency["p50"], "latency_ms_p90": latency["p90"],
-            "throughput_per_s": float(batch_size / batch_s), "examples_per_call": chunk}
+            "throughput_per_s": float(batch_size / batch_s)}
+
+
+def _max_abs_diff(outputs, reference):
+    return {key: float(np.max(np.abs(outputs[key] - reference[key])))
+            for key in serve.OUTPUT_NAMES}
 
 
 def points_scaling(model, config, runners, repeats):
-    """Batch-1 latency by point count (POINT_COUNTS up to max_points): keras and xla with
-    N = the count and padded to max_points (and the largest |difference| of their outputs);
-    saved_model, which pads to max_points itself, sent N = the count."""
+    """Batch-1 latency by point count (POINT_COUNTS up to max_points) of every runtime as
+    served, with the largest |difference| of its outputs from the padded computation; keras
+    and xla also padded to max_points."""
     counts = [n for n in POINT_COUNTS if n <= config.max_points]
-    results = {"counts": counts, "max_points": config.max_points}
-    largest_diff = largest_diff_px = 0.0
-    for name in ("keras", "xla", "saved_model"):
+    results = {"counts": counts, "max_points": config.max_points,
+               "reference": "keras, point tokens padded to max_points"}
+    cases = []
+    for num_points in counts:
+        serving = serving_inputs(config, 1, num_points, seed=1)
+        served, padded = model_inputs(config, serving), model_inputs(config, serving,
+                                                                     config.max_points)
+        cases.append((num_points, serving, served, padded, runners["keras"](padded)))
+    for name in RUNTIMES:
         run, rows = runners[name], []
-        for num_points in counts:
-            serving = serving_inputs(config, 1, num_points, seed=1)
-            if name == "saved_model":
-                rows.append({"num_points": num_points, **{
-                    f"latency_ms_{k}": v for k, v in _latency_ms(run, serving, repeats).items()}})
-                continue
-            padded, variable = model_inputs(config, serving), model_inputs(config, serving,
-                                                                           num_points)
-            padded_out, variable_out = run(padded), run(variable)
-            diffs = {key: float(np.max(np.abs(padded_out[key] - variable_out[key])))
-                     for key in (*OUTPUTS_M, "keypoints_2d")}
-            largest_diff = max(largest_diff, *(diffs[key] for key in OUTPUTS_M))
-            largest_diff_px = max(largest_diff_px, diffs["keypoints_2d"])
-            variable_ms = _latency_ms(run, variable, repeats)
-            rows.append({"num_points": num_points,
-                         "latency_ms_p50": variable_ms["p50"],
-                         "latency_ms_p90": variable_ms["p90"],
-                         "latency_ms_p50_padded": _latency_ms(run, padded, repeats)["p50"],
-                         "gflops_per_example": count_flops(model, variable)["total"] / 1e9,
-                         "max_abs_diff_vs_padded": diffs})
+        for num_points, serving, served, padded, reference in cases:
+            inputs = served if name in ("keras", "xla") else serving
+            latency = _latency_ms(run, inputs, repeats)
+            row = {"num_points": num_points, "point_tokens": int(served["points_box"].shape[1]),
+                   "latency_ms_p50": latency["p50"], "latency_ms_p90": latency["p90"],
+                   "gflops_per_example": count_flops(model, served)["total"] / 1e9,
+                   "max_abs_diff_vs_padded": _max_abs_diff(run(inputs), reference)}
+            if name in ("keras", "xla"):
+                row["latency_ms_p50_padded"] = _latency_ms(run, padded, repeats)["p50"]
+            rows.append(row)
         by_count = {row["num_points"]: row["latency_ms_p50"] for row in rows}
         speedup = (by_count[1024] / by_count[MEAN_WOD_POINTS]
                    if {1024, MEAN_WOD_POINTS} <= by_count.keys() else None)
         results[name] = {"by_count": rows, "speedup_384_vs_1024": speedup}
-    variable_n = [results[name]["speedup_384_vs_1024"] for name in ("keras", "xla")]
-    results["speedup_384_vs_1024"] = None if None in variable_n else max(variable_n)
-    results["max_abs_diff_vs_padded"] = largest_diff
-    results["max_abs_diff_vs_padded_2d_px"] = largest_diff_px
+    results["speedup_384_vs_1024"] = results[SERVING_PATH]["speedup_384_vs_1024"]
+    tensorflow = [row["max_abs_diff_vs_padded"] for name in ("keras", "xla", "saved_model")
+                  for row in results[name]["by_count"]]
+    results["max_abs_diff_vs_padded"] = max(diff[OUTPUT_M] for diff in tensorflow)
+    results["max_abs_diff_vs_padded_2d_px"] = max(diff[OUTPUT_PX] for diff in tensorflow)
     return results
 
 
@@ -215,11 +212,10 @@ def run_benchmark(preset, batch_size, num_points, repeats, batch_repeats, work_d
     model = build_model(config)
     sizes = (1, batch_size)
     serving = {b: serving_inputs(config, b, num_points) for b in sizes}
-    padded = {b: model_inputs(config, serving[b]) for b in sizes}
-    unpadded_n = min(num_points, config.max_points)
-    unpadded = {b: model_inputs(config, serving[b], unpadded_n) for b in sizes}
-    flops = count_flops(model, padded[batch_size])
-    flops_unpadded = count_flops(model, unpadded[batch_size])
+    served = {b: model_inputs(config, serving[b]) for b in sizes}
+    padded = {b: model_inputs(config, serving[b], config.max_points) for b in sizes}
+    flops = count_flops(model, served[batch_size])
+    flops_padded = count_flops(model, padded[batch_size])
 
     print("exporting the SavedModel and ONNX ...", flush=True)
     saved_model_dir = export.save_serving_model(model, os.path.join(work_dir, "hum3dil"))
@@ -227,25 +223,24 @@ def run_benchmark(preset, batch_size, num_points, repeats, batch_repeats, work_d
     runners = {"keras": keras_runner(model), "xla": xla_runner(model),
                "saved_model": saved_model_runner(saved_model_dir),
                "onnxruntime": onnx_runner(onnx_path)}
-    runs = {name: (runners[name], padded if name in ("keras", "xla") else serving, None,
+    runs = {name: (runners[name], served if name in ("keras", "xla") else serving,
                    flops["total"]) for name in RUNTIMES}
-    runs["onnxruntime"] = (runners["onnxruntime"], serving, ONNX_EXAMPLES_PER_CALL,
-                           flops["total"])
-    runs[UNPADDED] = (runners["xla"], unpadded, None, flops_unpadded["total"])
+    runs[PADDED] = (runners["xla"], padded, flops_padded["total"])
     figures = {}
-    for name, (run, inputs, chunk, _) in runs.items():
+    for name, (run, inputs, batch_flops) in runs.items():
         print(f"measuring {name} ...", flush=True)
         figures[name] = measure_runtime(run, inputs[1], inputs[batch_size], batch_size,
-                                        repeats, batch_repeats, chunk)
+                                        repeats, batch_repeats)
+        figures[name]["point_tokens"] = int(
+            (padded if name == PADDED else served)[1]["points_box"].shape[1])
     print("measuring the cost per point count ...", flush=True)
     scaling = points_scaling(model, config, runners, repeats)
     matmul_end = common.matmul_gflops()
     matmul = max(matmul_start, matmul_end)
-    for name, (_, _, _, batch_flops) in runs.items():
+    for name, (_, _, batch_flops) in runs.items():
         figures[name]["gflops_per_example"] = batch_flops / batch_size / 1e9
         figures[name]["efficiency"] = (
             batch_flops / batch_size * figures[name]["throughput_per_s"] / (matmul * 1e9))
-    figures[UNPADDED]["num_points"] = unpadded_n
     return {
         "machine": common.machine(), "onnxruntime_version": onnxruntime.__version__,
         "onnx_opset": export.ONNX_OPSET, "preset": preset, "batch_size": batch_size,
@@ -254,6 +249,9 @@ def run_benchmark(preset, batch_size, num_points, repeats, batch_repeats, work_d
         "matmul_gflops": matmul, "matmul_gflops_start_end": [matmul_start, matmul_end],
         "model_gflops_per_example": flops["total"] / batch_size / 1e9,
         "model_gflops_per_example_by_part": {k: v / batch_size / 1e9 for k, v in flops.items()},
+        "model_gflops_per_example_padded": flops_padded["total"] / batch_size / 1e9,
+        "model_gflops_per_example_padded_by_part": {
+            k: v / batch_size / 1e9 for k, v in flops_padded.items()},
         "best_runtime": max(RUNTIMES, key=lambda name: figures[name]["efficiency"]),
         **figures, "points_scaling": scaling,
     }
@@ -263,35 +261,32 @@ def print_report(figures):
     print(f"\n{figures['preset']} preset, {figures['machine']['cpu_cores']} cores "
           f"({figures['machine']['cpu_model']}); dense float32 matmul "
           f"{figures['matmul_gflops']:.0f} GFLOP/s; model "
-          f"{figures['model_gflops_per_example']:.2f} GFLOP per example at "
-          f"N = {figures['max_points']} point tokens ({figures['num_points']} points)")
-    print("GFLOP per example by part: " + ", ".join(
+          f"{figures['model_gflops_per_example']:.2f} GFLOP per example as served "
+          f"({figures['num_points']} points), {figures['model_gflops_per_example_padded']:.2f} "
+          f"padded to {figures['max_points']} point tokens")
+    print("GFLOP per example by part, as served: " + ", ".join(
         f"{k} {v:.2f}" for k, v in figures["model_gflops_per_example_by_part"].items()))
-    rows = [dict(runtime=name, **figures[name]) for name in (*RUNTIMES, UNPADDED)]
+    rows = [dict(runtime=name, **figures[name]) for name in (*RUNTIMES, PADDED)]
     common.print_table(rows, [
-        ("runtime", "runtime", "s"), ("latency_ms_p50", "batch 1 p50 ms", ".1f"),
-        ("latency_ms_p90", "p90 ms", ".1f"),
+        ("runtime", "runtime", "s"), ("point_tokens", "point tokens", "d"),
+        ("latency_ms_p50", "batch 1 p50 ms", ".1f"), ("latency_ms_p90", "p90 ms", ".1f"),
         ("throughput_per_s", f"batch {figures['batch_size']} examples/s", ".2f"),
-        ("examples_per_call", "examples/call", "d"), ("gflops_per_example", "GFLOP", ".2f"),
-        ("efficiency", "efficiency", ".2f")])
-    print(f"{UNPADDED}: xla with N = {figures[UNPADDED]['num_points']} point tokens (no padding)")
+        ("gflops_per_example", "GFLOP", ".2f"), ("efficiency", "efficiency", ".2f")])
     scaling = figures["points_scaling"]
-    for name in ("keras", "xla"):
-        print(f"\n{name}: batch-1 latency by point count, N = the count (padded: N = "
-              f"{scaling['max_points']})")
-        rows = [dict(row, diff_m=max(row["max_abs_diff_vs_padded"][k] for k in OUTPUTS_M),
-                     diff_px=row["max_abs_diff_vs_padded"]["keypoints_2d"])
-                for row in scaling[name]["by_count"]]
-        common.print_table(rows, [
-            ("num_points", "points", "d"), ("latency_ms_p50", "p50 ms", ".1f"),
-            ("latency_ms_p90", "p90 ms", ".1f"), ("latency_ms_p50_padded", "padded p50 ms", ".1f"),
-            ("gflops_per_example", "GFLOP", ".2f"), ("diff_m", "max |diff| 3D m", ".1e"),
-            ("diff_px", "2D px", ".1e")])
-    print("\nsaved_model (pads to max_points itself): batch-1 p50 ms " + ", ".join(
-        f"{row['num_points']} points {row['latency_ms_p50']:.1f}"
-        for row in scaling["saved_model"]["by_count"]))
-    if scaling["speedup_384_vs_1024"] is not None:
-        print(f"384 points {scaling['speedup_384_vs_1024']:.2f}x faster than 1024 (N = the count)")
+    print(f"\nbatch-1 latency by point count, as served; max |diff| from {scaling['reference']}")
+    rows = [dict(row, runtime=name, diff_m=row["max_abs_diff_vs_padded"][OUTPUT_M],
+                 diff_px=row["max_abs_diff_vs_padded"][OUTPUT_PX])
+            for name in RUNTIMES for row in scaling[name]["by_count"]]
+    common.print_table(rows, [
+        ("runtime", "runtime", "s"), ("num_points", "points", "d"),
+        ("latency_ms_p50", "p50 ms", ".1f"), ("latency_ms_p90", "p90 ms", ".1f"),
+        ("latency_ms_p50_padded", "padded p50 ms", ".1f"),
+        ("gflops_per_example", "GFLOP", ".2f"), ("diff_m", "max |diff| 3D m", ".1e"),
+        ("diff_px", "2D px", ".1e")])
+    for name in RUNTIMES:
+        if scaling[name]["speedup_384_vs_1024"] is not None:
+            print(f"{name}: 384 points {scaling[name]['speedup_384_vs_1024']:.2f}x faster "
+                  "than 1024")
 
 
 def main(argv=None):

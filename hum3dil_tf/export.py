@@ -7,7 +7,8 @@ temporary folder beside the target (`.tmp-*`, a name TF Serving ignores) and ren
 place, so a server watching `EXPORT_ROOT/<name>/` never sees half of one.
 
 The graph does all the preprocessing (`preprocess`): the crop is resized to the config's
-crop size, the points are trimmed or padded to max_points (`select_points`) and moved into
+crop size, the points are trimmed to max_points or padded to the request's largest count
+(`select_points`, so that the cost follows the points) and moved into
 the box frame, poses and times are re-centred as in hum3dil_tf.data.schema; the model
 renders the depth image itself. Bad requests get an InvalidArgumentError naming the input
 (TF Serving answers it with HTTP 400):
@@ -40,7 +41,7 @@ import tf2onnx
 from hum3dil_tf import geometry, serve, training
 from hum3dil_tf.model import HUM3DIL  # noqa: F401  (registers the model for load_model)
 
-ONNX_OPSET = 17
+ONNX_OPSET = 18  # the first with ScatterND(reduction=min), the depth map's scatter
 # Largest |ONNX Runtime - TensorFlow| accepted, per output. Pixels get 1e-3: near 1000 px one
 # float32 step is 1.2e-4 px, so a few rounding differences already exceed 1e-4 there.
 ONNX_TOLERANCE = {"keypoints_3d": 1e-4, "keypoints_2d": 1e-3}
@@ -118,17 +119,20 @@ def _check_inputs(inputs):
 
 
 def select_points(points_vehicle, num_points, max_points):
-    """Deterministic trim or pad of points [B, N, 3] with counts [B] to max_points rows.
+    """Deterministic trim or pad of points [B, N, 3] with counts [B] to T rows, where
+    T = min(largest count, max_points), at least 1: the cost of a request follows its points.
 
     A row with count <= max_points keeps its points in order, zero-padded; a row with more
     keeps max_points of them evenly spread over its valid rows (row floor(i * count / max_points)
-    for i = 0..max_points-1). Returns (points [B, max_points, 3], mask float32 [B, max_points]).
+    for i = 0..max_points-1). The model's outputs do not depend on T: padding tokens are masked.
+    Returns (points [B, T, 3], mask float32 [B, T]).
     """
     count = tf.cast(num_points, tf.int64)[:, None]
-    slots = tf.range(max_points, dtype=tf.int64)[None, :]
+    tokens = tf.maximum(tf.minimum(tf.reduce_max(count), max_points), 1)
+    slots = tf.range(tokens)[None, :]
     rows = tf.where(count > max_points, slots * count // max_points, slots)
     mask = tf.cast(slots < tf.minimum(count, max_points), tf.float32)
-    padded = tf.pad(points_vehicle, [[0, 0], [0, max_points], [0, 0]])
+    padded = tf.pad(points_vehicle, [[0, 0], [0, 1], [0, 0]])  # a row to gather when N is 0
     return tf.gather(padded, rows, batch_dims=1) * mask[..., None], mask
 
 

@@ -121,7 +121,7 @@ def test_raw_and_recentred_poses_give_the_same_answer(signature):
         np.testing.assert_allclose(raw[name], recentred[name], rtol=1e-6, atol=1e-5)
 
 
-def test_select_points_keeps_valid_rows_and_pads():
+def test_select_points_keeps_valid_rows_and_pads_to_the_largest_count():
     points = tf.reshape(tf.range(2 * 50 * 3, dtype=tf.float32), [2, 50, 3]) + 1.0
     selected, mask = export.select_points(points, tf.constant([3, 50]), max_points=8)
     np.testing.assert_array_equal(mask[0], [1, 1, 1, 0, 0, 0, 0, 0])
@@ -129,9 +129,31 @@ def test_select_points_keeps_valid_rows_and_pads():
     np.testing.assert_array_equal(selected[0, 3:], 0.0)
     np.testing.assert_array_equal(mask[1], 1.0)
     np.testing.assert_array_equal(selected[1], tf.gather(points[1], [0, 6, 12, 18, 25, 31, 37, 43]))
-    empty, empty_mask = export.select_points(points, tf.constant([0, 0]), max_points=8)
-    np.testing.assert_array_equal(empty, 0.0)
-    np.testing.assert_array_equal(empty_mask, 0.0)
+    # Counts below max_points: T = the largest count, however many rows were sent.
+    few, few_mask = export.select_points(points, tf.constant([3, 5]), max_points=8)
+    np.testing.assert_array_equal(few_mask, [[1, 1, 1, 0, 0], [1, 1, 1, 1, 1]])
+    np.testing.assert_array_equal(few[1], points[1, :5])
+    # No point at all: one padding row.
+    for rows in (50, 0):
+        empty, empty_mask = export.select_points(points[:, :rows], tf.constant([0, 0]), 8)
+        assert empty.shape == (2, 1, 3)
+        np.testing.assert_array_equal(empty, 0.0)
+        np.testing.assert_array_equal(empty_mask, 0.0)
+
+
+@pytest.mark.parametrize("counts", [[FEW, FEW], [FEW, 1], [0, FEW], [MANY, FEW]])
+def test_serving_cost_follows_the_points_with_outputs_of_the_padded_computation(model, counts):
+    batch = _batch(2, MANY)
+    batch["num_points"] = np.array(counts, np.int32)
+    inputs = export.preprocess(batch, model.config)
+    assert inputs["points_box"].shape[1] == max(1, min(max(counts), TINY.max_points))
+    padding = TINY.max_points - inputs["points_box"].shape[1]
+    padded = dict(inputs, **{name: tf.pad(inputs[name], [[0, 0], [0, padding]] + extra)
+                             for name, extra in (("points_box", [[0, 0]]), ("points_mask", []))})
+    assert padded["points_box"].shape[1] == TINY.max_points
+    outputs, outputs_padded = (model(x, training=False) for x in (inputs, padded))
+    for name in serve.OUTPUT_NAMES:
+        np.testing.assert_allclose(outputs[name], outputs_padded[name], **TOLERANCE[name])
 
 
 def test_zero_points_predict_from_the_image(signature):

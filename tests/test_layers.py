@@ -7,6 +7,7 @@ import tensorflow as tf
 from hum3dil_tf.layers import (DepthMap, JointHead, PixelSampling, PointTokens,
                                RandomFourierFeatures, TransformerEncoder,
                                TransformerEncoderLayer, UNet)
+from hum3dil_tf.layers.transformer_encoder_layer import key_padding_bias
 
 RNG = np.random.default_rng(0)
 
@@ -123,6 +124,20 @@ def test_transformer_encoder_ignores_padding_tokens():
     assert not np.allclose(joints_changed[1], joints[1])
     # With no real point the joint tokens attend to themselves only: finite outputs.
     assert np.all(np.isfinite(encoder(tokens, points, tf.zeros([2, 6])).numpy()))
+
+
+def test_encoder_layer_attention_equals_keras_multi_head_attention_with_a_boolean_mask():
+    layer = TransformerEncoderLayer(embed_dim=8, num_heads=2, mlp_dim=16)
+    x = _floats(2, 5, 8)
+    key_valid = tf.constant([[True] * 3 + [False] * 2, [True] * 5])
+    y = layer(x, key_padding_bias(key_valid))
+    # The same sub-blocks with Keras' own attention call and its boolean [B, T, S] mask.
+    normed = layer.attention_norm(x)
+    mask = tf.broadcast_to(key_valid[:, None, :], [2, 5, 5])
+    x_keras = x + layer.attention(normed, normed, attention_mask=mask)
+    y_keras = x_keras + layer.mlp_output(layer.mlp_hidden(layer.mlp_norm(x_keras)))
+    np.testing.assert_allclose(y.numpy(), y_keras.numpy(), atol=1e-5)
+    assert not np.allclose(y.numpy(), layer(x).numpy(), atol=1e-3)  # the bias matters
 
 
 def test_transformer_and_head_parameter_counts_match_the_paper():

@@ -32,13 +32,14 @@ class DepthMap(keras.layers.Layer):
         batch = tf.shape(uv_px)[0]
         pixels = self.height_px * self.width_px
         image_index = tf.range(batch)[:, None] * pixels
-        # Points that are not drawn go to one extra segment, dropped below.
-        segment = tf.where(drawn, image_index + rows * self.width_px + cols, batch * pixels)
-        # Flat (rank-1) segment ids: tf2onnx converts unsorted_segment_min only for those.
-        nearest_m = tf.math.unsorted_segment_min(
-            tf.reshape(tf.where(drawn, depth_m, 0.0), [-1]), tf.reshape(segment, [-1]),
-            batch * pixels + 1)[:-1]
-        # Segments without a point hold the largest float.
+        # Points that are not drawn go to one extra pixel, dropped below.
+        pixel = tf.where(drawn, image_index + rows * self.width_px + cols, batch * pixels)
+        # A scatter-min into a flat buffer: ONNX (opset >= 18) has it as ScatterND(min), with
+        # a cost linear in the points; unsorted_segment_min converts to a B^2-sized grid.
+        empty_m = tf.fill([batch * pixels + 1], depth_m.dtype.max)
+        nearest_m = tf.tensor_scatter_nd_min(
+            empty_m, tf.reshape(pixel, [-1, 1]), tf.reshape(depth_m, [-1]))[:-1]
+        # Pixels without a point hold the largest float.
         nearest_m = tf.where(nearest_m < depth_m.dtype.max, nearest_m, 0.0)
         return tf.reshape(nearest_m, [batch, self.height_px, self.width_px, 1])
 

@@ -3,7 +3,7 @@
 import keras
 import tensorflow as tf
 
-from hum3dil_tf.layers.transformer_encoder_layer import TransformerEncoderLayer
+from hum3dil_tf.layers.transformer_encoder_layer import TransformerEncoderLayer, key_padding_bias
 
 
 @keras.saving.register_keras_serializable(package="hum3dil")
@@ -57,11 +57,12 @@ class TransformerEncoder(keras.layers.Layer):
         joints = tf.broadcast_to(self.joint_tokens[None], [batch, self.num_joints, self.embed_dim])
         x = tf.concat([joints, self.embedding(tokens)], axis=1)
         key_valid = tf.concat([tf.ones([batch, self.num_joints], tf.bool), mask > 0], axis=1)
-        length = tf.shape(key_valid)[1]
-        attention_mask = tf.broadcast_to(key_valid[:, None, :], [batch, length, length])
+        attention_bias = key_padding_bias(key_valid)
         for layer in self.encoder_layers:
-            x = layer(x, attention_mask, training=training)
-        return self.output_norm(x[:, :self.num_joints])
+            x = layer(x, attention_bias, training=training)
+        # ensure_shape: slicing a sequence of unknown length leaves the joint axis unknown.
+        joints = tf.ensure_shape(x[:, :self.num_joints], [None, self.num_joints, None])
+        return self.output_norm(joints)
 
     def compute_output_shape(self, tokens_shape, points_xyz_shape=None):
         return (tokens_shape[0], self.num_joints, self.embed_dim)

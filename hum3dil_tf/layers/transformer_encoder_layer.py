@@ -2,14 +2,31 @@
 
 import keras
 
+# Added to the attention logits of padding keys: exp(-1e9 - max) is exactly 0 in float32.
+PADDING_BIAS = -1e9
+
+
+def key_padding_bias(key_valid):
+    """Additive attention bias [B, 1, 1, S] (0 for a real key, PADDING_BIAS for padding) from
+    key_valid [B, S] (bool, True for a real key)."""
+    return keras.ops.where(key_valid, 0.0, PADDING_BIAS)[:, None, None, :]
+
 
 @keras.saving.register_keras_serializable(package="hum3dil")
 class TransformerEncoderLayer(keras.layers.Layer):
     """x + MHA(LN(x)), then x + MLP(LN(x)); MLP = Dense(mlp_dim, GELU) -> Dense(embed_dim).
 
     Pre-norm (LayerNorm before each sub-block) trains stably from random initialisation
-    without a learning-rate warm-up. Call: `layer(x, attention_mask)` with x [B, T, embed_dim]
-    and attention_mask [B, T, T] (True where query t may attend to key s) -> [B, T, embed_dim].
+    without a learning-rate warm-up. Call: `layer(x, attention_bias)` with x [B, T, embed_dim]
+    and attention_bias broadcastable to the logits [B, num_heads, T, T], added before the
+    softmax (e.g. key_padding_bias [B, 1, 1, T]; None for none) -> [B, T, embed_dim].
+
+    The attention runs as keras.ops.dot_product_attention on the projections of a Keras
+    MultiHeadAttention (its weights and their layout are Keras'). Keras' own call accepts only
+    a boolean mask, which it applies with a `where` over all B x heads x T x T logits after
+    materialising the mask at that size; an additive [B, 1, 1, T] bias is ~15% faster per
+    layer at T = 1,038 (docs/benchmarks.md). Dropout applies to each sub-block's output; the
+    attention weights are not dropped.
 
     Args:
         embed_dim: token width.
@@ -28,14 +45,13 @@ class TransformerEncoderLayer(keras.layers.Layer):
         self.mlp_dim = mlp_dim
         self.dropout = dropout
 
-    def build(self, x_shape, attention_mask_shape=None):
+    def build(self, x_shape, attention_bias_shape=None):
         if x_shape[-1] != self.embed_dim:
             raise ValueError(f"x: expected shape [B, T, {self.embed_dim}], got {x_shape}")
         self.attention_norm = keras.layers.LayerNormalization(name="attention_norm")
         self.attention_norm.build(x_shape)
         self.attention = keras.layers.MultiHeadAttention(
-            self.num_heads, self.embed_dim // self.num_heads, dropout=self.dropout,
-            name="attention")
+            self.num_heads, self.embed_dim // self.num_heads, name="attention")
         self.attention.build(x_shape, x_shape)
         self.mlp_norm = keras.layers.LayerNormalization(name="mlp_norm")
         self.mlp_norm.build(x_shape)
@@ -45,14 +61,18 @@ class TransformerEncoderLayer(keras.layers.Layer):
         self.mlp_output.build((*x_shape[:-1], self.mlp_dim))
         self.dropout_layer = keras.layers.Dropout(self.dropout, name="dropout")
 
-    def call(self, x, attention_mask, training=None):
+    def call(self, x, attention_bias=None, training=None):
         y = self.attention_norm(x)
-        y = self.attention(y, y, attention_mask=attention_mask, training=training)
+        attention = self.attention
+        y = keras.ops.dot_product_attention(  # [B, T, heads, head_dim] in and out
+            attention.query_dense(y), attention.key_dense(y), attention.value_dense(y),
+            bias=attention_bias)
+        y = attention.output_dense(y)
         x = x + self.dropout_layer(y, training=training)
         y = self.mlp_output(self.mlp_hidden(self.mlp_norm(x)))
         return x + self.dropout_layer(y, training=training)
 
-    def compute_output_shape(self, x_shape, attention_mask_shape=None):
+    def compute_output_shape(self, x_shape, attention_bias_shape=None):
         return x_shape
 
     def get_config(self):
