@@ -42,6 +42,21 @@ def time_calls(function, repeats, warmup=1):
     return np.array(seconds)
 
 
+def time_interleaved(functions, repeats, warmup=1):
+    """Wall-clock seconds [len(functions), repeats] of the functions called in turn, one
+    round after another, so that a change in the machine's load affects them all alike."""
+    for _ in range(warmup):
+        for function in functions:
+            function()
+    seconds = np.zeros([len(functions), repeats])
+    for r in range(repeats):
+        for i, function in enumerate(functions):
+            start = time.perf_counter()
+            function()
+            seconds[i, r] = time.perf_counter() - start
+    return seconds
+
+
 def percentiles_ms(seconds):
     """{"p50", "p90"} of a sample of durations (s), in ms."""
     return {"p50": float(np.percentile(seconds, 50) * 1e3),

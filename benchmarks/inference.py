@@ -1,6 +1,7 @@
 """Inference benchmark of the HUM3DIL network: latency, throughput, FLOPs and efficiency.
 
 python -m benchmarks.inference [--preset paper] [--batch 32] [--repeats 20] [--json PATH]
+                               [--points 384] [--batch-repeats 5] [--scaling-repeats 30]
 
 Runtimes (RUNTIMES), all on the same randomly initialised model:
   keras        model.predict_on_batch (Keras' compiled tf.function, no XLA)
@@ -26,9 +27,10 @@ run (benchmarks.common.matmul_gflops, the best of a measurement at the start and
 the share of the machine's matmul speed that the network turns into useful products.
 
 Cost that follows the points (`points_scaling`): batch-1 latency of every runtime for
-pedestrians with POINT_COUNTS points, and the largest |difference| of its outputs from the
-padded computation (keras with the point tokens padded to max_points); keras and xla are also
-timed padded. `speedup_384_vs_1024` is the serving path's (saved_model).
+pedestrians with POINT_COUNTS points (--scaling-repeats calls each, the counts called in turn so
+that load changes hit them alike), and the largest |difference| of its outputs from the padded
+computation (keras with the point tokens padded to max_points); keras and xla are also timed
+padded. `speedup_384_vs_1024` is the serving path's (saved_model).
 """
 
 import argparse
@@ -182,15 +184,21 @@ def points_scaling(model, config, runners, repeats):
         cases.append((num_points, serving, served, padded, runners["keras"](padded)))
     for name in RUNTIMES:
         run, rows = runners[name], []
-        for num_points, serving, served, padded, reference in cases:
-            inputs = served if name in ("keras", "xla") else serving
-            latency = _latency_ms(run, inputs, repeats)
+        calls = [(served if name in ("keras", "xla") else serving, padded)
+                 for _, serving, served, padded, _ in cases]
+        timed = [inputs for inputs, _ in calls]
+        if name in ("keras", "xla"):
+            timed += [padded for _, padded in calls]
+        seconds = common.time_interleaved([lambda x=x: run(x) for x in timed], repeats)
+        for i, (num_points, _, served, _, reference) in enumerate(cases):
+            latency = common.percentiles_ms(seconds[i])
             row = {"num_points": num_points, "point_tokens": int(served["points_box"].shape[1]),
                    "latency_ms_p50": latency["p50"], "latency_ms_p90": latency["p90"],
                    "gflops_per_example": count_flops(model, served)["total"] / 1e9,
-                   "max_abs_diff_vs_padded": _max_abs_diff(run(inputs), reference)}
+                   "max_abs_diff_vs_padded": _max_abs_diff(run(calls[i][0]), reference)}
             if name in ("keras", "xla"):
-                row["latency_ms_p50_padded"] = _latency_ms(run, padded, repeats)["p50"]
+                row["latency_ms_p50_padded"] = common.percentiles_ms(
+                    seconds[len(cases) + i])["p50"]
             rows.append(row)
         by_count = {row["num_points"]: row["latency_ms_p50"] for row in rows}
         speedup = (by_count[1024] / by_count[MEAN_WOD_POINTS]
@@ -204,7 +212,8 @@ def points_scaling(model, config, runners, repeats):
     return results
 
 
-def run_benchmark(preset, batch_size, num_points, repeats, batch_repeats, work_dir):
+def run_benchmark(preset, batch_size, num_points, repeats, batch_repeats, scaling_repeats,
+                  work_dir):
     """All figures (the JSON written by --json)."""
     config = get_preset(preset)
     load_start = os.getloadavg()[0]
@@ -234,7 +243,7 @@ def run_benchmark(preset, batch_size, num_points, repeats, batch_repeats, work_d
         figures[name]["point_tokens"] = int(
             (padded if name == PADDED else served)[1]["points_box"].shape[1])
     print("measuring the cost per point count ...", flush=True)
-    scaling = points_scaling(model, config, runners, repeats)
+    scaling = points_scaling(model, config, runners, scaling_repeats)
     matmul_end = common.matmul_gflops()
     matmul = max(matmul_start, matmul_end)
     for name, (_, _, batch_flops) in runs.items():
@@ -297,11 +306,13 @@ def main(argv=None):
                         help="LiDAR points per pedestrian in the runtime comparison")
     parser.add_argument("--repeats", type=int, default=20, help="timed batch-1 calls")
     parser.add_argument("--batch-repeats", type=int, default=5, help="timed large-batch calls")
+    parser.add_argument("--scaling-repeats", type=int, default=30,
+                        help="timed batch-1 calls per point count")
     parser.add_argument("--json", help="also write the figures to this JSON file")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="hum3dil-bench-") as work_dir:
         figures = run_benchmark(args.preset, args.batch, args.points, args.repeats,
-                                args.batch_repeats, work_dir)
+                                args.batch_repeats, args.scaling_repeats, work_dir)
     print_report(figures)
     if args.json:
         common.write_json(args.json, figures)

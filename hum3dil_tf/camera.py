@@ -24,7 +24,7 @@ and the rolling-shutter solver follow Waymo's `wdl_limited/camera/camera_model.c
   poses and UNIX times, as long as those arrive as float64 or re-centred as in the schema).
 
 Normalized coordinates saturate at ±MAX_NORMALIZED (89.94° off axis) so that every output and
-gradient stays finite.
+gradient stays finite. image_to_crop_px maps full-image pixels to those of a resized crop.
 """
 
 import tensorflow as tf
@@ -341,3 +341,15 @@ def project_points(points_vehicle, calibration, image_metadata=None):
     uv_px, lens_valid = _image(point, cast(calibration["intrinsic"]),
                                cast(calibration["width"]), cast(calibration["height"]))
     return uv_px, point[..., 0], lens_valid & solved
+
+
+def image_to_crop_px(uv_px, crop_box, crop_width_px, crop_height_px):
+    """Full-image px [B, N, 2] -> px of the crop crop_box [B, 4] (x_min, y_min, x_max, y_max in
+    full-image px) resized to crop_width_px x crop_height_px. An empty crop box raises an
+    InvalidArgumentError naming crop_box."""
+    origin, size = crop_box[:, None, :2], crop_box[:, None, 2:] - crop_box[:, None, :2]
+    check = tf.debugging.assert_positive(
+        size, message="crop_box: expected x_max > x_min and y_max > y_min")
+    with tf.control_dependencies([check]):
+        scale = tf.constant([crop_width_px, crop_height_px], uv_px.dtype) / size
+    return (uv_px - origin) * scale

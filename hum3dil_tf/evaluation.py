@@ -58,7 +58,8 @@ def predict_split(model, data_dir, split, batch_size=32):
             geometry.box_to_vehicle(x["points_box"], x["box_3d"]),
             {key: x[key] for key in camera.CALIBRATION_KEYS},
             {key: x[key] for key in camera.IMAGE_METADATA_KEYS})
-        crop_px = _to_crop_px(uv_px, x["crop_box"], model.config)
+        crop_px = camera.image_to_crop_px(uv_px, x["crop_box"], model.config.crop_width_px,
+                                          model.config.crop_height_px).numpy()
         shown = (x["points_mask"] > 0) & valid
         parts.append(dict(
             _labels(x, y), keypoints_3d_pred=out["keypoints_3d"].numpy(),
@@ -93,12 +94,6 @@ def _concatenate(parts, data_dir, split):
     if not parts:
         raise EvaluationError(f"{data_dir}/{split}: the split holds no readable example")
     return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
-
-
-def _to_crop_px(uv_px, crop_box, config):
-    origin, size = crop_box[:, None, :2], crop_box[:, None, 2:] - crop_box[:, None, :2]
-    scale = tf.constant([config.crop_width_px, config.crop_height_px], tf.float32) / size
-    return ((uv_px - origin) * scale).numpy()
 
 
 def summarize(predictions):

@@ -13,7 +13,7 @@ import numpy as np
 import tensorflow as tf
 
 from hum3dil_tf import losses
-from hum3dil_tf.camera import CALIBRATION_KEYS, IMAGE_METADATA_KEYS
+from hum3dil_tf.camera import CALIBRATION_KEYS, IMAGE_METADATA_KEYS, image_to_crop_px
 from hum3dil_tf.config import ModelConfig
 from hum3dil_tf.geometry import box_to_vehicle
 from hum3dil_tf.layers import (CameraProjection, DepthMap, JointHead, PixelSampling,
@@ -122,7 +122,8 @@ class HUM3DIL(keras.Model):
         points_box, mask, box_3d = inputs["points_box"], inputs["points_mask"], inputs["box_3d"]
         uv_px, depth_m, valid = self.camera_projection(
             box_to_vehicle(points_box, box_3d), calibration, image_metadata)
-        crop_uv_px = self._crop_pixels(uv_px, inputs["crop_box"])
+        crop_uv_px = image_to_crop_px(uv_px, inputs["crop_box"], c.crop_width_px,
+                                      c.crop_height_px)
         projected = mask * tf.cast(valid, mask.dtype)  # real points with a valid projection
         channels = [inputs["image"]] if c.use_rgb else []
         if c.use_depth:
@@ -139,16 +140,6 @@ class HUM3DIL(keras.Model):
             keypoints_3d, calibration, image_metadata)
         return {"keypoints_3d_box": keypoints_3d_box, "keypoints_3d": keypoints_3d,
                 "keypoints_2d": keypoints_2d, "keypoints_2d_valid": keypoints_2d_valid}
-
-    def _crop_pixels(self, uv_px, crop_box):
-        """Full-image px [B, N, 2] -> px of the crop resized to crop_width_px x crop_height_px."""
-        origin, size = crop_box[:, None, :2], crop_box[:, None, 2:] - crop_box[:, None, :2]
-        check = tf.debugging.assert_positive(
-            size, message="crop_box: expected x_max > x_min and y_max > y_min")
-        with tf.control_dependencies([check]):
-            scale = tf.constant([self.config.crop_width_px, self.config.crop_height_px],
-                                uv_px.dtype) / size
-        return (uv_px - origin) * scale
 
     def _loss_terms(self, outputs, labels):
         """{"loss", "loss_3d" (m), "loss_2d" (px)} and the 3D joint errors (cm, labelled)."""

@@ -138,6 +138,10 @@ def test_encoder_layer_attention_equals_keras_multi_head_attention_with_a_boolea
     y_keras = x_keras + layer.mlp_output(layer.mlp_hidden(layer.mlp_norm(x_keras)))
     np.testing.assert_allclose(y.numpy(), y_keras.numpy(), atol=1e-5)
     assert not np.allclose(y.numpy(), layer(x).numpy(), atol=1e-3)  # the bias matters
+    # With query_length only the first tokens are updated, to the same values.
+    first = layer(x, key_padding_bias(key_valid), query_length=2)
+    assert first.shape == (2, 2, 8)
+    np.testing.assert_allclose(first.numpy(), y.numpy()[:, :2], atol=1e-6)
 
 
 def test_transformer_and_head_parameter_counts_match_the_paper():

@@ -9,7 +9,7 @@ import pytest
 import tensorflow as tf
 
 from hum3dil_tf import summary
-from hum3dil_tf.camera import project_points
+from hum3dil_tf.camera import image_to_crop_px, project_points
 from hum3dil_tf.config import get_preset
 from hum3dil_tf.geometry import box_to_vehicle
 from hum3dil_tf.model import HUM3DIL, build_model, dummy_inputs
@@ -91,7 +91,8 @@ def test_pedestrian_points_project_into_the_crop():
     calibration = {k: inputs[k] for k in ("intrinsic", "extrinsic", "width", "height",
                                           "rolling_shutter_direction")}
     uv_px, _, valid = model.camera_projection(vehicle, calibration)
-    crop_px = model._crop_pixels(uv_px, inputs["crop_box"]).numpy()[:, :40]
+    crop_px = image_to_crop_px(uv_px, inputs["crop_box"], TINY.crop_width_px,
+                               TINY.crop_height_px).numpy()[:, :40]
     assert np.all(valid.numpy()[:, :40])
     assert np.all((crop_px >= 0) & (crop_px <= [TINY.crop_width_px, TINY.crop_height_px]))
 

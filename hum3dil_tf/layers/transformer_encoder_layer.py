@@ -17,9 +17,12 @@ class TransformerEncoderLayer(keras.layers.Layer):
     """x + MHA(LN(x)), then x + MLP(LN(x)); MLP = Dense(mlp_dim, GELU) -> Dense(embed_dim).
 
     Pre-norm (LayerNorm before each sub-block) trains stably from random initialisation
-    without a learning-rate warm-up. Call: `layer(x, attention_bias)` with x [B, T, embed_dim]
-    and attention_bias broadcastable to the logits [B, num_heads, T, T], added before the
-    softmax (e.g. key_padding_bias [B, 1, 1, T]; None for none) -> [B, T, embed_dim].
+    without a learning-rate warm-up. Call: `layer(x, attention_bias, query_length)` with x
+    [B, T, embed_dim] and attention_bias broadcastable to the logits [B, num_heads, Q, T],
+    added before the softmax (e.g. key_padding_bias [B, 1, 1, T]; None for none) ->
+    [B, Q, embed_dim]. Q = T, or query_length when given: then only the first query_length
+    tokens are updated (they still attend to all T), which is all a last layer whose other
+    outputs are discarded needs to compute.
 
     The attention runs as keras.ops.dot_product_attention on the projections of a Keras
     MultiHeadAttention (its weights and their layout are Keras'). Keras' own call accepts only
@@ -61,19 +64,21 @@ class TransformerEncoderLayer(keras.layers.Layer):
         self.mlp_output.build((*x_shape[:-1], self.mlp_dim))
         self.dropout_layer = keras.layers.Dropout(self.dropout, name="dropout")
 
-    def call(self, x, attention_bias=None, training=None):
+    def call(self, x, attention_bias=None, query_length=None, training=None):
         y = self.attention_norm(x)
+        queries = y if query_length is None else y[:, :query_length]
         attention = self.attention
-        y = keras.ops.dot_product_attention(  # [B, T, heads, head_dim] in and out
-            attention.query_dense(y), attention.key_dense(y), attention.value_dense(y),
+        y = keras.ops.dot_product_attention(  # [B, Q or T, heads, head_dim] in, [B, Q, ...] out
+            attention.query_dense(queries), attention.key_dense(y), attention.value_dense(y),
             bias=attention_bias)
         y = attention.output_dense(y)
+        x = x if query_length is None else x[:, :query_length]
         x = x + self.dropout_layer(y, training=training)
         y = self.mlp_output(self.mlp_hidden(self.mlp_norm(x)))
         return x + self.dropout_layer(y, training=training)
 
-    def compute_output_shape(self, x_shape, attention_bias_shape=None):
-        return x_shape
+    def compute_output_shape(self, x_shape, attention_bias_shape=None, query_length=None):
+        return x_shape if query_length is None else (x_shape[0], query_length, x_shape[2])
 
     def get_config(self):
         config = super().get_config()
