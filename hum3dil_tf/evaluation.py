@@ -50,10 +50,10 @@ def predict_split(model, data_dir, split, batch_size=32):
     points_depth_m [N,P] (the sampled points projected into the resized crop, NaN where padded).
     Raises EvaluationError when the split is missing or empty.
     """
-    predict = tf.function(lambda x: model(x, training=False))
     parts = []
     for x, y in _ordered_batches(data_dir, split, model.config, batch_size):
-        out = predict({key: x[key] for key in INPUT_KEYS})
+        # Keras keeps its compiled predict function across calls and splits.
+        out = model.predict_on_batch({key: x[key] for key in INPUT_KEYS})
         uv_px, depth_m, valid = camera.project_points(
             geometry.box_to_vehicle(x["points_box"], x["box_3d"]),
             {key: x[key] for key in camera.CALIBRATION_KEYS},
@@ -62,8 +62,8 @@ def predict_split(model, data_dir, split, batch_size=32):
                                           model.config.crop_height_px).numpy()
         shown = (x["points_mask"] > 0) & valid
         parts.append(dict(
-            _labels(x, y), keypoints_3d_pred=out["keypoints_3d"].numpy(),
-            keypoints_2d_pred=out["keypoints_2d"].numpy(),
+            _labels(x, y), keypoints_3d_pred=out["keypoints_3d"],
+            keypoints_2d_pred=out["keypoints_2d"],
             crops=np.round(x["image"].numpy() * 255).astype(np.uint8),
             points_crop_px=np.where(shown[..., None], crop_px, np.nan),
             points_depth_m=np.where(shown, depth_m, np.nan)))
