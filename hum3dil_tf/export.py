@@ -7,10 +7,10 @@ temporary folder beside the target (`.tmp-*`, a name TF Serving ignores) and ren
 place, so a server watching `EXPORT_ROOT/<name>/` never sees half of one.
 
 The graph does all the preprocessing (`preprocess`): the crop is resized to the config's
-crop size, the points are trimmed to max_points or padded to the request's largest count
-(`select_points`, so that the cost follows the points) and moved into
-the box frame, poses and times are re-centred as in hum3dil_tf.data.schema; the model
-renders the depth image itself. Bad requests get an InvalidArgumentError naming the input
+crop size; the points are trimmed to max_points or padded to the request's largest count
+(`select_points`, so that the cost follows the points) and moved into the box frame; poses
+and times are re-centred as in hum3dil_tf.data.schema; the model renders the depth image
+itself. Bad requests get an InvalidArgumentError naming the input
 (TF Serving answers it with HTTP 400):
   * a wrong rank or inner size (`EnsureShape`), a batch size that differs from image's;
   * a NaN or infinite value in any float input (padding rows of points_vehicle included);

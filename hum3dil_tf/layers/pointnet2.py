@@ -4,10 +4,11 @@ import keras
 import tensorflow as tf
 
 from hum3dil_tf.layers import point_ops
+from hum3dil_tf.layers.pointnet import PointSetBackbone
 
 
 @keras.saving.register_keras_serializable(package="hum3dil")
-class PointNet2Encoder(keras.layers.Layer):
+class PointNet2Encoder(PointSetBackbone):
     """Set-abstraction levels, a global set abstraction, then Dense -> one feature per joint.
 
     Call: `layer(tokens, points_xyz, mask)` with tokens [B, N, C], points_xyz [B, N, 3] (box
@@ -29,9 +30,7 @@ class PointNet2Encoder(keras.layers.Layer):
     def __init__(self, embed_dim, num_joints=14, num_centroids=(512, 128), radii_m=(0.2, 0.4),
                  num_samples=(32, 64), mlp_widths=((64, 64, 128), (128, 128, 256)),
                  global_mlp_widths=(256, 512, 1024), **kwargs):
-        super().__init__(**kwargs)
-        self.embed_dim = embed_dim
-        self.num_joints = num_joints
+        super().__init__(embed_dim, num_joints, **kwargs)
         self.num_centroids = tuple(num_centroids)
         self.radii_m = tuple(radii_m)
         self.num_samples = tuple(num_samples)
@@ -47,31 +46,16 @@ class PointNet2Encoder(keras.layers.Layer):
                              "expected at least one entry each")
 
     def build(self, tokens_shape, points_xyz_shape):
-        if len(tokens_shape) != 3 or tokens_shape[-1] is None:
-            raise ValueError(f"tokens: expected shape [B, N, C] with known C, got {tokens_shape}")
-        if len(points_xyz_shape) != 3 or points_xyz_shape[-1] != 3:
-            raise ValueError(f"points_xyz: expected shape [B, N, 3], got {points_xyz_shape}")
+        self.check_shapes(tokens_shape, points_xyz_shape)
         batch, width = tokens_shape[0], tokens_shape[-1]
         self.level_mlps = []
         for level, (size, samples) in enumerate(zip(self.num_centroids, self.num_samples)):
-            mlp, width = self._shared_mlp(
+            mlp, width = self.shared_mlp(
                 self.mlp_widths[level], (batch, size, samples, 3 + width), f"sa{level}")
             self.level_mlps.append(mlp)
-        self.global_mlp, width = self._shared_mlp(
+        self.global_mlp, width = self.shared_mlp(
             self.global_mlp_widths, (batch, self.num_centroids[-1], 3 + width), "global")
-        self.joint_head = keras.layers.Dense(self.num_joints * self.embed_dim, name="joint_head")
-        self.joint_head.build((batch, width))
-
-    @staticmethod
-    def _shared_mlp(widths, input_shape, prefix):
-        """Built Dense + ReLU layers over the last axis, and their output width."""
-        mlp = []
-        for i, units in enumerate(widths):
-            dense = keras.layers.Dense(units, activation="relu", name=f"{prefix}_mlp_{i}")
-            dense.build(input_shape)
-            input_shape = dense.compute_output_shape(input_shape)
-            mlp.append(dense)
-        return mlp, input_shape[-1]
+        self.build_joint_head(batch, width)
 
     def call(self, tokens, points_xyz, mask):
         if mask.shape.rank != 2:
@@ -93,21 +77,11 @@ class PointNet2Encoder(keras.layers.Layer):
         features = tf.concat([points_xyz, features], axis=-1)
         for dense in self.global_mlp:
             features = dense(features)
-        global_features = point_ops.masked_max_pool(features, mask)
-        joint_features = self.joint_head(global_features)
-        return tf.reshape(joint_features, [-1, self.num_joints, self.embed_dim])
-
-    def compute_output_shape(self, tokens_shape, points_xyz_shape):
-        return (tokens_shape[0], self.num_joints, self.embed_dim)
-
-    def compute_mask(self, tokens, mask=None):
-        """The point mask is consumed here: joint features carry none."""
-        return None
+        return self.joints(features, mask)
 
     def get_config(self):
         config = super().get_config()
-        config.update(embed_dim=self.embed_dim, num_joints=self.num_joints,
-                      num_centroids=self.num_centroids, radii_m=self.radii_m,
+        config.update(num_centroids=self.num_centroids, radii_m=self.radii_m,
                       num_samples=self.num_samples, mlp_widths=self.mlp_widths,
                       global_mlp_widths=self.global_mlp_widths)
         return config
