@@ -18,7 +18,12 @@ and the rolling-shutter solver follow Waymo's `wdl_limited/camera/camera_model.c
   (u for left/right, v for top/bottom), 0 at the principal point, and the readout spans the
   undistorted coordinates of the two image edges. The scalar equation in t is solved by
   NEWTON_STEPS unrolled Newton steps from t = 0 (exact derivative), so gradients flow. A point
-  whose final time residual exceeds 0.1 s (Waymo's divergence check) is invalid.
+  whose final time residual exceeds 0.1 s (Waymo's divergence check) is invalid. Waymo stops
+  its Newton steps once the residual is within 1e-5 s and uses an approximate derivative; at
+  that tolerance both reach the same point to well within 0.01 px.
+* global shutter (rolling_shutter_direction 5): no motion, through the image's own pose like
+  Waymo's, camera-from-vehicle (pose · extrinsic)⁻¹ · frame_pose; without image metadata (any
+  direction), extrinsic alone.
 * poses are composed in float64 into the frame-vehicle -> camera transform before the
   per-point work, which runs in the dtype of the points (float32 stays precise with raw WOD
   poses and UNIX times, as long as those arrive as float64 or re-centred as in the schema).
@@ -155,7 +160,7 @@ def _rolling_shutter_motion(calibration, metadata):
     `omega` [..., 3] (rad/s) in that camera frame; `readout_s_per_unit` [...] (s per unit of
     undistorted coordinate along the readout, signed by its direction); `pose_offset_s` [...]
     (pose_timestamp minus the exposure time of the principal point's line); `horizontal` [...]
-    (bool, the readout runs along u). Global-shutter cameras get extrinsic alone and no motion.
+    (bool, the readout runs along u). Global-shutter cameras get no motion.
     """
     extrinsic, pose = calibration["extrinsic"], metadata["pose"]
     camera0_from_global = _invert(*_compose(pose, extrinsic))
@@ -193,10 +198,9 @@ def _rolling_shutter_motion(calibration, metadata):
     readout_s_per_unit = tf.where(reverse, -readout_s, readout_s) / span
 
     is_global = direction == GLOBAL_SHUTTER
-    camera_from_vehicle = _invert(*extrinsic)
     return {
-        "rotation": tf.where(is_global[..., None, None], camera_from_vehicle[0], rotation),
-        "translation": tf.where(is_global[..., None], camera_from_vehicle[1], translation),
+        "rotation": rotation,
+        "translation": translation,
         "velocity": tf.where(is_global[..., None], tf.zeros_like(velocity), velocity),
         "omega": tf.where(is_global[..., None], tf.zeros_like(omega), omega),
         "readout_s_per_unit": tf.where(is_global, tf.zeros_like(span), readout_s_per_unit),
@@ -299,7 +303,7 @@ def project_points(points_vehicle, calibration, image_metadata=None):
         vehicle frame), `pose_timestamp`, `shutter`, `camera_trigger_time`,
         `camera_readout_done_time` [...] (s; only differences are used), `frame_pose`
         (vehicle -> global at the frame time, the frame of points_vehicle). Cameras with
-        rolling_shutter_direction 5 use extrinsic alone.
+        rolling_shutter_direction 5 project through pose and extrinsic, without motion.
       The leading dims [...] of each field are those of points_vehicle, or none (shared).
 
     Returns:

@@ -1,9 +1,10 @@
 """hum3dil_tf.camera and layers.camera_projection against an independent NumPy reference.
 
 The reference re-states Waymo's camera_model.cc one point at a time in float64: world (global)
-coordinates, Waymo's own rotation/velocity terms and its reduced Newton Jacobian, iterated to
-convergence. The TF version works in the frame's vehicle frame with relative transforms and an
-exact Jacobian, so agreement checks the equations, not a shared code path.
+coordinates, Waymo's own rotation/velocity terms, its reduced Newton Jacobian and its solver
+limits (at most 4 steps, stopping within 1e-5 s), and a global shutter through the image's pose.
+The TF version works in the frame's vehicle frame with relative transforms and an exact
+Jacobian, so agreement checks the equations, not a shared code path.
 """
 
 import keras
@@ -20,20 +21,29 @@ def _skew(v):
 
 
 class WaymoReference:
-    """Waymo's camera model for one camera, per point, NumPy float64."""
+    """Waymo's camera model for one camera, per point, NumPy float64.
 
-    def __init__(self, calibration, metadata=None):
+    Without metadata, a global shutter with extrinsic alone (pose = frame_pose = identity).
+    newton_steps and tolerance_s are Waymo's solver limits (at most 4 steps, stopping once the
+    time residual is within 1e-5 s); more steps and a zero tolerance give the exact root.
+    """
+
+    def __init__(self, calibration, metadata=None, newton_steps=4, tolerance_s=1e-5):
         self.intrinsic = np.asarray(calibration["intrinsic"], np.float64)
         self.extrinsic = np.asarray(calibration["extrinsic"], np.float64).reshape(4, 4)
         self.width, self.height = float(calibration["width"]), float(calibration["height"])
         self.direction = int(calibration["rolling_shutter_direction"])
-        self.metadata = metadata
-        if metadata is None or self.direction == 5:
-            self.metadata = None
-            return
-        pose = np.asarray(metadata["pose"], np.float64).reshape(4, 4)
-        self.frame_pose = np.asarray(metadata["frame_pose"], np.float64).reshape(4, 4)
+        self.newton_steps, self.tolerance_s = newton_steps, tolerance_s
+        if metadata is None:
+            pose = self.frame_pose = np.eye(4)
+        else:
+            pose = np.asarray(metadata["pose"], np.float64).reshape(4, 4)
+            self.frame_pose = np.asarray(metadata["frame_pose"], np.float64).reshape(4, 4)
         self.n_tfm_cam0 = pose @ self.extrinsic
+        self.cam_tfm_n = np.linalg.inv(self.n_tfm_cam0)
+        self.rolling = metadata is not None and self.direction != 5
+        if not self.rolling:
+            return
         shutter, trigger = metadata["shutter"], metadata["camera_trigger_time"]
         readout = metadata["camera_readout_done_time"] - trigger - shutter
         c_u, c_v = self.intrinsic[2:4]
@@ -96,23 +106,28 @@ class WaymoReference:
 
     def project(self, p_vehicle):
         """(u_px, v_px, depth, ok) of one point of the frame's vehicle frame."""
-        if self.metadata is None:
-            return self.camera_to_image((np.linalg.inv(self.extrinsic) @ [*p_vehicle, 1.0])[:3])
         n_p = (self.frame_pose @ [*p_vehicle, 1.0])[:3]
-        t = 0.0
-        for _ in range(50):
+        if not self.rolling:
+            return self.camera_to_image((self.cam_tfm_n @ [*n_p, 1.0])[:3])
+        t, residual = 0.0, np.inf
+        for _ in range(self.newton_steps):
+            if abs(residual) <= self.tolerance_s:
+                break
             p, cam_dcm_n = self._camera_point(n_p, t)
             if p[0] <= 0:
-                return -1.0, -1.0, p[0], False
+                return -1.0, -1.0, -1.0, False
             u, v = -p[1] / p[0], -p[2] / p[0]
             residual = t - (u if self.horizontal else v) * self.readout_factor + self.t_pose_offset
-            if abs(residual) < 1e-13:
-                break
-            j = cam_dcm_n @ (-self.n_vel_cam0) - self.skew_omega @ p
+            j = cam_dcm_n @ (-self.n_vel_cam0) - self.skew_omega @ p  # Waymo's reduced form
             combined = (self.readout_factor / p[0] * (u * j[0] - j[1]) if self.horizontal
                         else self.readout_factor / p[0] * (v * j[0] - j[2]))
             t -= residual / (1.0 - combined)
-        return self.camera_to_image(self._camera_point(n_p, t)[0])
+        if abs(residual) > 0.1:
+            return -1.0, -1.0, -1.0, False  # Waymo leaves uv and depth unset here
+        p = self._camera_point(n_p, t)[0]
+        if p[0] <= 0:
+            return -1.0, -1.0, -1.0, False
+        return self.camera_to_image(p)
 
     def project_all(self, points):
         uvdo = np.array([self.project(p) for p in np.asarray(points, np.float64)])
@@ -180,10 +195,12 @@ def _project(points, calibration, metadata=None):
     return [t.numpy() for t in camera.project_points(points, calibration, metadata)]
 
 
-def _assert_matches_reference(points, calibration, metadata, reference_metadata, atol_px):
+def _assert_matches_reference(points, calibration, metadata, reference_metadata, atol_px,
+                              **solver):
+    """solver: WaymoReference's newton_steps and tolerance_s (default Waymo's)."""
     uv, depth, valid = _project(points, calibration, metadata)
-    ref_uv, ref_depth, ref_valid = WaymoReference(calibration, reference_metadata).project_all(
-        points)
+    ref_uv, ref_depth, ref_valid = WaymoReference(
+        calibration, reference_metadata, **solver).project_all(points)
     np.testing.assert_array_equal(valid, ref_valid)
     np.testing.assert_allclose(uv, ref_uv, atol=atol_px, rtol=0)
     np.testing.assert_allclose(depth, ref_depth, atol=atol_px * 1e-2, rtol=1e-6)
@@ -215,8 +232,8 @@ def test_point_on_the_optical_axis_lands_on_the_principal_point():
     assert np.all(uv_left_up < calibration["intrinsic"][2:4])
 
 
-@pytest.mark.parametrize("direction", [1, 2, 3, 4])
-def test_rolling_shutter_of_a_moving_camera_matches_reference(direction):
+@pytest.mark.parametrize("direction", [1, 2, 3, 4, 5])
+def test_moving_camera_matches_reference(direction):
     calibration = _calibration(direction=direction)
     metadata = _moving_metadata()
     points = _points_in_front()
@@ -224,11 +241,12 @@ def test_rolling_shutter_of_a_moving_camera_matches_reference(direction):
     uv_recentred = _assert_matches_reference(
         points, calibration, _recentred_float32(metadata), metadata, 5e-3)
     np.testing.assert_allclose(uv_recentred, uv, atol=5e-3)
-    # Motion during the readout matters at this speed, so the test can tell.
+    # Motion during the readout (global shutter: the pose at the image time) matters here, so
+    # the test can tell.
     assert np.max(np.abs(uv - _project(points, calibration)[0])) > 3.0
 
 
-def test_rolling_shutter_float64_converges_in_four_newton_steps():
+def test_rolling_shutter_float64_converges_to_the_root_in_four_newton_steps():
     calibration, metadata = _calibration(direction=3), _moving_metadata()
     # Times relative to pose_timestamp: the reference, like Waymo's code, adds absolute UNIX
     # times (float64 steps of 2e-7 s), which alone moves points by ~1e-4 px.
@@ -236,23 +254,74 @@ def test_rolling_shutter_float64_converges_in_four_newton_steps():
     for key in ("pose_timestamp", "camera_trigger_time", "camera_readout_done_time"):
         metadata[key] = metadata[key] - t0
     _assert_matches_reference(_points_in_front(dtype=np.float64), calibration, metadata,
-                              metadata, 1e-7)
+                              metadata, 1e-7, newton_steps=50, tolerance_s=0.0)
 
 
-def test_real_rig_metadata_matches_reference():
-    for name in ("FRONT", "SIDE_LEFT"):
-        _assert_matches_reference(_points_in_front(name), _calibration(name), _rig_metadata(name),
-                                  _rig_metadata(name), 5e-3)
+@pytest.mark.parametrize("name", list(RIG["cameras"]))
+@pytest.mark.parametrize("direction", [1, 2, 3, 4, 5])
+def test_real_rig_metadata_matches_reference_in_every_mode(name, direction):
+    # The rig's poses differ from its frame pose by up to 1e-4 rad (0.2 px) on three cameras.
+    metadata = _rig_metadata(name)
+    for dtype in (np.float32, np.float64):
+        _assert_matches_reference(_points_in_front(name, n=48, dtype=dtype),
+                                  _calibration(name, direction), metadata, metadata, 1e-2)
 
 
-def test_static_camera_and_global_shutter_equal_extrinsic_alone():
+def _waymo_unit_test_camera(direction):
+    """The calibration (FRONT, left to right) and image metadata of Waymo's camera-model unit
+    test, with the frame (and vehicle) frame at the global origin."""
+    calibration = {
+        "intrinsic": np.array([2055.55614936, 2055.55614936, 939.657469886, 641.072182194,
+                               0.032316008498, -0.321412482553, 0.000793258395371,
+                               -0.000625749354133, 0.0]),
+        "extrinsic": np.array([
+            [0.999892684989, -0.00599320840002, 0.0133678704017, 1.53891424471],
+            [0.00604223652133, 0.999975156055, -0.0036302411765, -0.0236339408393],
+            [-0.0133457814992, 0.00371062343188, 0.999904056092, 2.11527057298],
+            [0.0, 0.0, 0.0, 1.0]]),
+        "width": np.asarray(1920), "height": np.asarray(1280),
+        "rolling_shutter_direction": np.asarray(direction)}
+    metadata = {
+        "pose": np.array([
+            [-0.913574384152, -0.406212760482, -0.0193141875914, -4069.03497872],
+            [0.406637479491, -0.913082565675, -0.0304333457449, 11526.3118079],
+            [-0.00527303457417, -0.0356569976572, 0.999350175676, 86.504],
+            [0.0, 0.0, 0.0, 1.0]]),
+        "velocity": np.array([-3.3991382122, 1.50920391083, -0.0169006548822, 0.00158374733292,
+                              0.00212493073195, -0.0270753838122]),
+        "pose_timestamp": np.asarray(1553640277.26), "shutter": np.asarray(0.000424383993959),
+        "camera_trigger_time": np.asarray(1553640277.23),
+        "camera_readout_done_time": np.asarray(1553640277.28), "frame_pose": np.eye(4)}
+    return calibration, metadata
+
+
+@pytest.mark.parametrize("direction, points_global, expected_uv_px, expected_depth_m", [
+    # Waymo's ImageToWorld of pixel (100, 1000) at depth 20 m, and of a point that moved for
+    # -0.0272851 s at (1, 2, 0.1) m/s (Waymo expects (94.114, 1000) at 20.00349 m).
+    (2, [[-4091.88016, 11527.42299, 84.46667],
+         [-4091.88016 - 0.0272851, 11527.42299 - 2 * 0.0272851, 84.46667 - 0.1 * 0.0272851]],
+     [[100.0, 1000.0], [94.114, 1000.0]], [20.0, 20.00349]),
+    (5, [[-4091.97180, 11527.48092, 84.46586]], [[100.0, 1000.0]], [20.0]),
+], ids=["rolling", "global"])
+def test_waymo_unit_test_expectations(direction, points_global, expected_uv_px,
+                                      expected_depth_m):
+    calibration, metadata = _waymo_unit_test_camera(direction)
+    uv, depth, valid = _project(np.array(points_global), calibration, metadata)
+    assert valid.all()
+    np.testing.assert_allclose(uv, expected_uv_px, atol=0.1)  # Waymo's tolerances
+    np.testing.assert_allclose(depth, expected_depth_m, atol=1e-3)
+    _assert_matches_reference(np.array(points_global), calibration, metadata, metadata, 1e-3)
+
+
+def test_static_camera_and_global_shutter_at_the_frame_pose_equal_extrinsic_alone():
     points = _points_in_front()
     global_uv = _project(points, _calibration())[0]
     static = _moving_metadata()
     static["velocity"] = np.zeros(6)
     static["frame_pose"] = static["pose"]
     np.testing.assert_allclose(_project(points, _calibration(), static)[0], global_uv, atol=2e-3)
-    moving_but_global = _project(points, _calibration(direction=5), _moving_metadata())[0]
+    moving_but_global = _project(points, _calibration(direction=5), static | {
+        "velocity": _moving_metadata()["velocity"]})[0]
     np.testing.assert_allclose(moving_but_global, global_uv, atol=1e-6)
 
 
