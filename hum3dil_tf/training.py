@@ -20,6 +20,7 @@ import json
 import math
 import os
 import re
+import time
 
 import keras
 import tensorflow as tf
@@ -105,6 +106,49 @@ class _SkippedRecords(keras.callbacks.Callback):
             logs["skipped_records"] = self.bad_records.count
 
 
+class _CostEstimate(keras.callbacks.Callback):
+    """Prints, after the first measured steps of this process, what the whole run will cost.
+
+    The first step (tracing) is left out; the estimate covers the training steps still to go,
+    not validation. On a machine without a GPU a run of more than an hour also gets a pointer
+    to the CPU-sized preset."""
+
+    MEASURED_STEPS = 5
+
+    def __init__(self, steps_to_go, on_gpu):
+        super().__init__()
+        self.steps_to_go, self.on_gpu = steps_to_go, on_gpu
+        self._times, self._done = [], False
+
+    def on_train_batch_end(self, batch, logs=None):
+        if self._done:
+            return
+        self._times.append(time.perf_counter())
+        measured = len(self._times) - 1
+        if measured < min(self.MEASURED_STEPS, self.steps_to_go - 1):
+            return
+        self._done = True
+        if measured < 1:
+            return
+        steps_per_s = measured / (self._times[-1] - self._times[0])
+        hours = self.steps_to_go / steps_per_s / 3600
+        print(f"\nmeasured {steps_per_s:.2f} training steps/s on this machine: "
+              f"{self.steps_to_go} steps to go = about {hours:.1f} h (validation not included)")
+        if not self.on_gpu and hours > 1:
+            print("no GPU here: `python train.py --preset small` is the CPU-sized network "
+                  "(README, Results); see --epochs and --steps-per-epoch for the budget")
+
+
+def describe_devices():
+    """One line: the GPUs training uses, or that it runs on the CPU."""
+    gpus = tf.config.list_physical_devices("GPU")
+    if gpus:
+        names = [tf.config.experimental.get_device_details(gpu).get("device_name", gpu.name)
+                 for gpu in gpus]
+        return f"training on {len(gpus)} GPU(s): {', '.join(names)}"
+    return f"training on the CPU ({os.cpu_count()} cores; no GPU visible to TensorFlow)"
+
+
 def count_steps_per_epoch(data_dir, train_config):
     """Steps for one pass over the training split: ceil(records / batch size)."""
     files = schema.split_files(data_dir, "train")
@@ -148,6 +192,7 @@ def train(model_config, train_config, data_dir, run_dir, resume=False, strategy_
             model = build_model(model_config, train_config.lambda_2d)
             model.compile(optimizer=make_optimizer(train_config, steps))
 
+    print(describe_devices())
     history = read_history(run_dir)
     best = min((row[MONITOR] for row in history if MONITOR in row), default=None)
     callbacks = [
@@ -158,6 +203,8 @@ def train(model_config, train_config, data_dir, run_dir, resume=False, strategy_
         keras.callbacks.TensorBoard(os.path.join(run_dir, "logs")),
         _SkippedRecords(bad_records),
         keras.callbacks.CSVLogger(os.path.join(run_dir, "history.csv"), append=True),
+        _CostEstimate((train_config.epochs - start_epoch) * steps,
+                      on_gpu=bool(tf.config.list_physical_devices("GPU"))),
     ]
     for epoch in range(start_epoch, train_config.epochs):
         dataset = pipeline.build_dataset(

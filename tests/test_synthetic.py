@@ -4,6 +4,7 @@ import collections
 import dataclasses
 import json
 import pathlib
+import re
 
 import numpy as np
 import pytest
@@ -285,3 +286,65 @@ def test_bad_arguments_are_named(dataset):
         list(generator.serialized_examples([], 0, CONFIG, workers=0))
     with pytest.raises(ValueError, match="kind"):
         materials.Material("glass", np.ones((1, 3)), np.zeros((1, 4)))
+
+
+def _run_python(script, timeout_s=240):
+    """Runs script in a fresh interpreter (the generator's worker pool needs a real __main__)."""
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=timeout_s, cwd=str(pathlib.Path(__file__).parents[1]))
+
+
+def test_two_workers_when_the_caller_started_tensorflow_first(tmp_path):
+    # train.py has TensorFlow running before it generates the default data: the workers,
+    # which import the caller's main module, must still start (they used to die for ever).
+    out = tmp_path / "data"
+    result = _run_python(f"""
+import tensorflow as tf
+tf.constant(1.0) + 1  # the TensorFlow runtime is initialised here, in the caller
+from hum3dil_tf.data.synthetic import generator
+if __name__ == "__main__":
+    generator.generate_dataset({str(out)!r}, 6, 5, workers=2, progress=False)
+""")
+    assert result.returncode == 0, result.stderr[-2000:]
+    one = tmp_path / "one"
+    generator.generate_dataset(str(one), 6, 5, workers=1, progress=False)
+    for split in ("train", "val", "test"):
+        assert _split_bytes(out, split) == _split_bytes(one, split)
+
+
+def _split_bytes(root, split):
+    return [path.read_bytes() for path in sorted((root / split).glob("*.tfrecord"))]
+
+
+def test_a_failing_example_ends_the_generation_with_its_cause(tmp_path):
+    result = _run_python(f"""
+import tensorflow as tf
+tf.constant(1.0) + 1
+from hum3dil_tf.data.synthetic import generator
+if __name__ == "__main__":
+    config = generator.SyntheticConfig()
+    object.__setattr__(config, "box_margin_m", "wide")  # not a number: every example fails
+    generator.generate_dataset({str(tmp_path / "data")!r}, 6, 5, workers=2, config=config,
+                               progress=False)
+""")
+    assert result.returncode == 1
+    assert re.search(r"GenerationError: synthetic example 0 \(train, seed 5\) failed: "
+                     r"\w*TypeError", result.stderr), result.stderr[-2000:]
+    assert not (tmp_path / "data" / "dataset.json").exists()
+
+
+def test_a_worker_that_cannot_start_reports_why(monkeypatch):
+    def broken_rig():
+        raise OSError("wod_rig.json: unreadable")
+
+    monkeypatch.setattr(generator, "_RIG", None)
+    monkeypatch.setattr(generator, "_INIT_ERROR", None)
+    monkeypatch.setattr(generator.rig_lib, "load_rig", broken_rig)
+    generator._init_worker()
+    spec = generator.plan(1, 0, CONFIG)[0]
+    with pytest.raises(generator.GenerationError,
+                       match="worker failed to start: OSError: wod_rig.json: unreadable"):
+        generator._encode((spec, 0, CONFIG))

@@ -9,6 +9,7 @@ generator seeded by (seed, index) (and the person by (seed, subject)), so a data
 not depend on how many workers write it.
 """
 
+import concurrent.futures
 import dataclasses
 import math
 import multiprocessing
@@ -292,12 +293,24 @@ def make_example(spec, seed, config, rig=None):
     }
 
 
+class GenerationError(RuntimeError):
+    """A worker could not start or could not make an example; the dataset is not written."""
+
+
 def _encode(job):
     spec, seed, config = job
-    return schema.encode_example(make_example(spec, seed, config, _worker_rig()))
+    if _INIT_ERROR is not None:
+        raise GenerationError(f"synthetic worker failed to start: {_INIT_ERROR}")
+    try:
+        return schema.encode_example(make_example(spec, seed, config, _worker_rig()))
+    except Exception as error:
+        # The message alone crosses the process boundary: say which example and why.
+        raise GenerationError(f"synthetic example {spec.index} ({spec.split}, seed {seed}) "
+                              f"failed: {type(error).__name__}: {error}") from error
 
 
 _RIG = None
+_INIT_ERROR = None  # "Type: message" of a failed _init_worker, raised by the worker's first job
 
 
 def _worker_rig():
@@ -308,13 +321,32 @@ def _worker_rig():
 
 
 def _init_worker():
-    """Per worker process: one TensorFlow thread (the workers are the parallelism)."""
-    tf.config.threading.set_intra_op_parallelism_threads(1)
-    tf.config.threading.set_inter_op_parallelism_threads(1)
+    """Per worker process: one TensorFlow thread (the workers are the parallelism).
+
+    multiprocessing imports the caller's main module in each worker; when that import already
+    ran TensorFlow (train.py, a notebook cell saved as a script), the thread counts are fixed
+    and the worker keeps TensorFlow's defaults. Any other failure is kept and raised by the
+    worker's first job: a failing initializer would otherwise end the worker before it can
+    report anything."""
+    global _INIT_ERROR
+    try:
+        try:
+            tf.config.threading.set_intra_op_parallelism_threads(1)
+            tf.config.threading.set_inter_op_parallelism_threads(1)
+        except RuntimeError as error:
+            if "after initialization" not in str(error):
+                raise
+        _worker_rig()
+    except Exception as error:  # reported by _encode, see the docstring
+        _INIT_ERROR = f"{type(error).__name__}: {error}"
 
 
 def serialized_examples(specs, seed, config, workers=2):
-    """Serialized examples of specs, in order, made by `workers` processes (1: this one)."""
+    """Serialized examples of specs, in order, made by `workers` processes (1: this one).
+
+    The first example that fails, or a worker that dies, ends the generation with a
+    GenerationError (concurrent.futures does not replace dead workers, unlike
+    multiprocessing.Pool, which respawns them for ever)."""
     if workers < 1:
         raise ValueError(f"workers: expected >= 1, got {workers}")
     jobs = [(spec, seed, config) for spec in specs]
@@ -326,8 +358,14 @@ def serialized_examples(specs, seed, config, workers=2):
     # TensorFlow runtime runs).
     context = multiprocessing.get_context("forkserver")
     context.set_forkserver_preload([__name__])
-    with context.Pool(workers, initializer=_init_worker) as pool:
-        yield from pool.imap(_encode, jobs, chunksize=4)
+    executor = concurrent.futures.ProcessPoolExecutor(workers, mp_context=context,
+                                                      initializer=_init_worker)
+    try:
+        yield from executor.map(_encode, jobs, chunksize=4)
+    except concurrent.futures.process.BrokenProcessPool as error:
+        raise GenerationError(f"a synthetic worker process died: {error}") from error
+    finally:
+        executor.shutdown(wait=True, cancel_futures=True)
 
 
 def plan(num_examples, seed, config):
