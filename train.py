@@ -28,7 +28,8 @@ def parse_args(argv=None):
     parser.add_argument("--lr-decay", type=float, default=configs.TrainConfig.lr_decay_rate,
                         help="learning-rate factor applied once per epoch")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--no-augment", action="store_true")
+    parser.add_argument("--augment", action="store_true",
+                        help="flip / point jitter / colour jitter (not in the paper; off by default)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --out from its last checkpoint")
     parser.add_argument("--strategy", choices=("default", "mirrored"), default="default")
@@ -44,7 +45,7 @@ def main(argv=None):
     train_config = configs.TrainConfig(
         lambda_2d=args.lambda_2d, batch_size=args.batch_size, frac_3d=args.frac_3d,
         epochs=args.epochs, steps_per_epoch=args.steps_per_epoch, learning_rate=args.lr,
-        lr_decay_rate=args.lr_decay, seed=args.seed, augment=not args.no_augment)
+        lr_decay_rate=args.lr_decay, seed=args.seed, augment=args.augment)
     data_dir = args.data or training.ensure_default_data(
         num_examples=args.synthetic_examples, seed=args.seed)
     out = args.out or os.path.join(training.DEFAULT_RUNS_DIR, time.strftime("%Y%m%d-%H%M%S"))

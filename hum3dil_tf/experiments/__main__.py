@@ -65,7 +65,8 @@ def parse_args(argv=None):
     common.add_argument("--lr", type=float, default=configs.TrainConfig.learning_rate)
     common.add_argument("--lr-decay", type=float, default=configs.TrainConfig.lr_decay_rate)
     common.add_argument("--seed", type=int, default=0)
-    common.add_argument("--no-augment", action="store_true")
+    common.add_argument("--augment", action="store_true",
+                        help="flip / point jitter / colour jitter (not in the paper)")
     common.add_argument("--out", default=DEFAULT_OUT, help="folder for the result files")
     common.add_argument("--runs", help=f"folder for the run folders "
                                        f"(default {DEFAULT_RUNS}/<command>)")
@@ -119,7 +120,7 @@ def main(argv=None):
     train_config = configs.TrainConfig(
         lambda_2d=args.lambda_2d, frac_3d=args.frac_3d, batch_size=args.batch_size,
         epochs=args.epochs, learning_rate=args.lr, lr_decay_rate=args.lr_decay, seed=args.seed,
-        augment=not args.no_augment)
+        augment=args.augment)
     runs = args.runs or os.path.join(DEFAULT_RUNS, args.command)
     try:
         data_dir = args.data or training.ensure_default_data(seed=args.seed)
