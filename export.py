@@ -3,11 +3,13 @@
   python export.py [--checkpoint PATH | --run DIR] [--name hum3dil] [--version N] [--onnx]
 
 writes saved_models/<name>/<N>/ (next free version by default) and saved_models/<name>/<N>.onnx.
-See hum3dil_tf/export.py and docs/serving.md.
+A user error (bad name or version, missing or unreadable checkpoint, existing version) prints
+one line and exits with status 2. See hum3dil_tf/export.py and docs/serving.md.
 """
 
 import argparse
 import json
+import sys
 
 from hum3dil_tf import export
 
@@ -31,10 +33,16 @@ def main(argv=None):
                                        "(default: the run's, else the packaged rig)")
     parser.add_argument("--n", type=int, default=4, help="examples for the ONNX check")
     args = parser.parse_args(argv)
-    report = export.export(
-        checkpoint=args.checkpoint, run=args.run, export_root=args.export_root, name=args.name,
-        version=args.version, force=args.force, onnx=args.onnx, data=args.data,
-        num_examples=args.n)
+    if args.n < 1:
+        parser.error(f"--n: expected at least 1 example, got {args.n}")
+    try:
+        report = export.export(
+            checkpoint=args.checkpoint, run=args.run, export_root=args.export_root,
+            name=args.name, version=args.version, force=args.force, onnx=args.onnx,
+            data=args.data, num_examples=args.n)
+    except (export.ExportError, FileNotFoundError, FileExistsError) as error:
+        print(f"{parser.prog}: error: {error}", file=sys.stderr)
+        sys.exit(2)
     print(json.dumps(report, indent=1))
 
 

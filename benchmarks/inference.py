@@ -52,7 +52,7 @@ SERVING_PATH = "saved_model"
 POINT_COUNTS = (64, 384, 1024)
 MEAN_WOD_POINTS = 384
 CONTRACTION_OPS = ("MatMul", "BatchMatMul", "BatchMatMulV2", "BatchMatMulV3", "Einsum", "Conv2D")
-OUTPUT_M, OUTPUT_PX = serve.OUTPUT_NAMES  # keypoints_3d (m), keypoints_2d (px)
+OUTPUT_M, OUTPUT_PX = "keypoints_3d", "keypoints_2d"  # (m), (px)
 
 
 def serving_inputs(config, batch_size, num_points, seed=0):
@@ -166,7 +166,7 @@ def measure_runtime(run, latency_inputs, batch_inputs, batch_size, repeats, batc
 
 def _max_abs_diff(outputs, reference):
     return {key: float(np.max(np.abs(outputs[key] - reference[key])))
-            for key in serve.OUTPUT_NAMES}
+            for key in (OUTPUT_M, OUTPUT_PX)}
 
 
 def points_scaling(model, config, runners, repeats):

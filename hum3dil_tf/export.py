@@ -1,10 +1,11 @@
 """Export a trained HUM3DIL model: a SavedModel that TF Serving loads, and ONNX.
 
 Layout (TF Serving's): `EXPORT_ROOT/<name>/<version>/` holds one SavedModel whose
-`serving_default` signature is hum3dil_tf.serve.INPUT_SPECS -> keypoints_3d, keypoints_2d;
-`EXPORT_ROOT/<name>/<version>.onnx` is its ONNX conversion. A version is written into a
-temporary folder beside the target (`.tmp-*`, a name TF Serving ignores) and renamed into
-place, so a server watching `EXPORT_ROOT/<name>/` never sees half of one.
+`serving_default` signature is hum3dil_tf.serve.INPUT_SPECS -> OUTPUT_SPECS (keypoints_3d,
+keypoints_2d, keypoints_2d_valid); `EXPORT_ROOT/<name>/<version>.onnx` is its ONNX conversion.
+A version is written into a temporary folder beside the target (`.tmp-<pid>-*`, a name TF
+Serving ignores) and renamed into place, so a server watching `EXPORT_ROOT/<name>/` never sees
+half of one; the temporaries of a killed export (its process gone) go at the next export.
 
 The graph does all the preprocessing (`preprocess`): the crop is resized to the config's
 crop size; the points are trimmed to max_points or padded to the request's largest count
@@ -12,8 +13,11 @@ crop size; the points are trimmed to max_points or padded to the request's large
 and times are re-centred as in hum3dil_tf.data.schema; the model renders the depth image
 itself. Bad requests get an InvalidArgumentError naming the input
 (TF Serving answers it with HTTP 400):
-  * a wrong rank or inner size (`EnsureShape`), a batch size that differs from image's;
-  * a NaN or infinite value in any float input (padding rows of points_vehicle included);
+  * a wrong rank or inner size (`EnsureShape`), a batch of 0 rows, a batch size that differs
+    from image's;
+  * a NaN or infinite value in any float input (padding rows of points_vehicle included), a
+    float64 value beyond MAX_FLOAT64_INPUT (its float32 difference would overflow);
+  * an extrinsic, pose or frame_pose whose [:3, :3] is not a rotation (a singular one, say);
   * num_points outside 0..N; a crop box that is empty or does not overlap the image.
 Zero points is a defined request: the model predicts from the image alone (all tokens are
 padding, the depth image is empty). A crop box that overlaps the image only in part is taken
@@ -30,6 +34,7 @@ import os
 import re
 import shutil
 import tempfile
+import zipfile
 
 import keras
 import numpy as np
@@ -42,21 +47,56 @@ from hum3dil_tf import geometry, serve, training
 from hum3dil_tf.model import HUM3DIL  # noqa: F401  (registers the model for load_model)
 
 ONNX_OPSET = 18  # the first with ScatterND(reduction=min), the depth map's scatter
-# Largest |ONNX Runtime - TensorFlow| accepted, per output. Pixels get 1e-3: near 1000 px one
-# float32 step is 1.2e-4 px, so a few rounding differences already exceed 1e-4 there.
-ONNX_TOLERANCE = {"keypoints_3d": 1e-4, "keypoints_2d": 1e-3}
+# Largest |ONNX Runtime - TensorFlow| accepted, per output (keypoints_2d_valid: joints of a
+# batch whose validity differs). Pixels get 1e-3: near 1000 px one float32 step is 1.2e-4 px,
+# so a few rounding differences already exceed 1e-4 there.
+ONNX_TOLERANCE = {"keypoints_3d": 1e-4, "keypoints_2d": 1e-3, "keypoints_2d_valid": 0}
 TIME_KEYS = ("pose_timestamp", "camera_trigger_time", "camera_readout_done_time")
+TRANSFORM_KEYS = ("extrinsic", "pose", "frame_pose")
+# Largest |R^T R - I| of the rotation part of a TRANSFORM_KEYS input: refuses singular or
+# scaled matrices (the camera model inverts a rotation by transposing it), not rounded ones.
+MAX_ROTATION_ERROR = 1e-2
+MAX_FLOAT64_INPUT = 1e10  # m or s; raw WOD global translations are ~1e4 m, UNIX times ~1.5e9 s
 DEFAULT_EXPORT_ROOT = "saved_models"
+MODEL_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")  # no path separator, no leading dot
+TEMPORARY = re.compile(r"\.tmp-(\d+)-")  # .tmp-<pid>-...: what an export writes before renaming
+
+
+class ExportError(ValueError):
+    """A request export cannot carry out (bad name, version or checkpoint); the CLI prints its
+    message as one line."""
 
 
 def load_model(checkpoint=None, run=None):
-    """The Keras model saved at checkpoint (a .keras file) or as run/best.keras."""
+    """The Keras model saved at checkpoint (a .keras file) or as run/best.keras; ExportError
+    naming the file when it cannot be loaded (not a .keras archive, unreadable, another model)."""
     if (checkpoint is None) == (run is None):
         raise ValueError("give exactly one of checkpoint (a .keras file) and run (a run folder)")
     path = checkpoint if checkpoint is not None else os.path.join(run, "best.keras")
     if not os.path.isfile(path):
         raise FileNotFoundError(f"{path}: no such Keras model file")
-    return keras.saving.load_model(path, compile=False)
+    try:
+        with zipfile.ZipFile(path) as archive:
+            archive.getinfo("config.json")
+        return keras.saving.load_model(path, compile=False)
+    except Exception as error:  # whatever keeps the file from loading
+        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise ExportError(f"{path}: cannot load it as a .keras model saved by training "
+                          f"({reason})") from error
+
+
+def check_name(name):
+    """ExportError unless name is a plain model name (MODEL_NAME: one folder under the export
+    root, no path separator, no '..')."""
+    if not MODEL_NAME.fullmatch(name):
+        raise ExportError(f"name: expected letters, digits, '.', '_' or '-', not starting with "
+                          f"'.' (one folder under the export root), got {name!r}")
+
+
+def check_version(version):
+    """ExportError unless version is None (the next free one) or an integer >= 1."""
+    if version is not None and not (isinstance(version, int) and version >= 1):
+        raise ExportError(f"version: expected an integer >= 1, got {version!r}")
 
 
 def _resize_weights(in_size, out_size):
@@ -81,19 +121,38 @@ def resize_crop(image, crop_height_px, crop_width_px):
     return tf.einsum("yh,bhwc,xw->byxc", rows, image, cols)
 
 
+def _rotation_error(transform):
+    """max |R^T R - I| [B] of the rotation parts R of transforms [B, 4, 4]."""
+    rotation = transform[:, :3, :3]
+    gram = tf.linalg.matmul(rotation, rotation, transpose_a=True)
+    return tf.reduce_max(tf.abs(gram - tf.eye(3, dtype=gram.dtype)), axis=[1, 2])
+
+
 def _check_inputs(inputs):
     """inputs with shapes, batch sizes, finiteness and ranges checked (else InvalidArgumentError
     naming the input)."""
     checked = {name: tf.ensure_shape(inputs[name], spec.shape, name=name)
                for name, spec in serve.INPUT_SPECS.items()}
     batch = tf.shape(checked["image"])[0]
-    checks = []
+    checks = [tf.debugging.assert_positive(
+        batch, message="image: expected a batch of at least 1 row (B >= 1)")]
     for name, value in checked.items():
         checks.append(tf.debugging.assert_equal(
             tf.shape(value)[0], batch, message=f"{name}: batch size differs from image's"))
-        if value.dtype.is_floating:
+        if value.dtype == tf.float64:  # one check: NaN fails the comparison too
+            checks.append(tf.debugging.assert_less_equal(
+                tf.abs(value), tf.constant(MAX_FLOAT64_INPUT, tf.float64),
+                message=f"{name}: expected finite values within +-{MAX_FLOAT64_INPUT:g} "
+                        f"(m or s)"))
+        elif value.dtype.is_floating:
             checks.append(tf.debugging.assert_all_finite(
                 value, message=f"{name}: expected finite values"))
+    for name in TRANSFORM_KEYS:
+        rotation_error = _rotation_error(checked[name])
+        checks.append(tf.debugging.assert_less_equal(
+            rotation_error, tf.constant(MAX_ROTATION_ERROR, rotation_error.dtype),
+            message=f"{name}: expected a rigid transform, its [:3, :3] a rotation "
+                    f"(|R^T R - I| <= {MAX_ROTATION_ERROR:g}; a singular one is refused)"))
     image_shape = tf.shape(checked["image"])
     checks.append(tf.debugging.assert_positive(
         image_shape[1] * image_shape[2], message="image: expected a crop of at least 1 x 1 px"))
@@ -172,7 +231,8 @@ def preprocess(inputs, config):
 
 def serving_outputs(model, inputs):
     """The `serving_default` function: hum3dil_tf.serve.INPUT_SPECS inputs ->
-    {keypoints_3d [B, 14, 3] (vehicle frame, m), keypoints_2d [B, 14, 2] (full-image px)}."""
+    {keypoints_3d [B, 14, 3] (vehicle frame, m), keypoints_2d [B, 14, 2] (full-image px),
+    keypoints_2d_valid [B, 14] bool (the projection is valid)}."""
     outputs = model(preprocess(inputs, model.config), training=False)
     return {name: outputs[name] for name in serve.OUTPUT_NAMES}
 
@@ -186,13 +246,44 @@ def next_version(model_dir):
     return max(versions, default=0) + 1
 
 
+def _temporary_prefix(name):
+    """The prefix of this process's temporaries in a model folder (TEMPORARY)."""
+    return f".tmp-{os.getpid()}-{name}"
+
+
+def remove_stale_temporaries(model_dir):
+    """Removes the temporaries (TEMPORARY) that exports killed before renaming left in
+    model_dir: those whose process is gone. Returns their names."""
+    stale = []
+    for entry in sorted(os.listdir(model_dir)):
+        match = TEMPORARY.match(entry)
+        if match and not _process_alive(int(match.group(1))):
+            path = os.path.join(model_dir, entry)
+            if os.path.isdir(path):
+                shutil.rmtree(path)
+            else:
+                os.remove(path)
+            stale.append(entry)
+    return stale
+
+
+def _process_alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, another user's
+        pass
+    return True
+
+
 def _move_into_place(temporary, target, force):
     """Renames temporary to target; an existing target is replaced only when force."""
     if os.path.exists(target):
         if not force:
             raise FileExistsError(f"{target}: exists; pass force (--force) to overwrite it")
         parent = os.path.dirname(target)
-        old = tempfile.mkdtemp(prefix=".old-", dir=parent)
+        old = tempfile.mkdtemp(prefix=_temporary_prefix("old-"), dir=parent)
         os.rename(target, os.path.join(old, "version"))
         os.rename(temporary, target)
         shutil.rmtree(old)
@@ -202,15 +293,15 @@ def _move_into_place(temporary, target, force):
 
 def save_serving_model(model, model_dir, version=None, force=False):
     """Writes the SavedModel of model as model_dir/<version>/ (next free version by default),
-    atomically. Returns its path."""
+    atomically, after removing stale temporaries. Returns its path."""
+    check_version(version)
     version = next_version(model_dir) if version is None else version
-    if version < 1:
-        raise ValueError(f"version: expected an integer >= 1, got {version}")
     target = os.path.join(model_dir, str(version))
     if os.path.exists(target) and not force:
         raise FileExistsError(f"{target}: exists; pass force (--force) to overwrite it")
     os.makedirs(model_dir, exist_ok=True)
-    temporary = tempfile.mkdtemp(prefix=f".tmp-{version}-", dir=model_dir)
+    remove_stale_temporaries(model_dir)
+    temporary = tempfile.mkdtemp(prefix=_temporary_prefix(f"{version}-"), dir=model_dir)
     os.chmod(temporary, 0o755)  # mkdtemp makes it private; a server may run as another user
     try:
         archive = keras.export.ExportArchive()
@@ -253,23 +344,29 @@ def save_onnx(saved_model_dir, onnx_path, opset=ONNX_OPSET):
     except onnx.checker.ValidationError as error:
         raise ValueError(f"{saved_model_dir}: tf2onnx could not convert it to ONNX: {error}") \
             from error
-    temporary = f"{onnx_path}.tmp"
+    temporary = os.path.join(os.path.dirname(onnx_path),
+                             _temporary_prefix(os.path.basename(onnx_path)))
     onnx.save(model_proto, temporary)
     os.replace(temporary, onnx_path)
     return onnx_path
 
 
 def onnx_differences(saved_model_dir, onnx_path, batches):
-    """{output name: largest |ONNX Runtime - TensorFlow|} over batches (serving input dicts);
-    NaN when either gives a NaN."""
+    """{output name: largest |ONNX Runtime - TensorFlow|} over batches (serving input dicts,
+    hum3dil_tf.serve.check_dtypes); NaN when either gives a NaN. For keypoints_2d_valid, the
+    number of joints whose validity differs."""
     signature = tf.saved_model.load(saved_model_dir).signatures[serve.SIGNATURE_NAME]
     session = onnxruntime.InferenceSession(onnx_path, providers=["CPUExecutionProvider"])
     largest = dict.fromkeys(serve.OUTPUT_NAMES, 0.0)
     for batch in batches:
+        serve.check_dtypes(batch)
         expected = signature(**{name: tf.constant(value) for name, value in batch.items()})
         actual = dict(zip(serve.OUTPUT_NAMES, session.run(list(serve.OUTPUT_NAMES), batch)))
         for name in serve.OUTPUT_NAMES:
-            difference = np.max(np.abs(actual[name] - expected[name].numpy()))
+            if serve.OUTPUT_SPECS[name].dtype == tf.bool:
+                difference = np.sum(actual[name] != expected[name].numpy())
+            else:
+                difference = np.max(np.abs(actual[name] - expected[name].numpy()))
             largest[name] = float(np.maximum(largest[name], difference))  # keeps a NaN
     return largest
 
@@ -292,8 +389,12 @@ def export(checkpoint=None, run=None, export_root=DEFAULT_EXPORT_ROOT, name="hum
     under runs/, hum3dil_tf.training.newest_run) as
     export_root/name/<version>/ and, with onnx, export_root/name/<version>.onnx checked
     against TensorFlow on check_batches (data defaults to the run's data folder).
-    Returns a report dict; raises ValueError, after removing the ONNX file, when ONNX Runtime
-    differs from TensorFlow by more than ONNX_TOLERANCE."""
+    Returns a report dict. Raises ExportError for a bad name, version or checkpoint,
+    FileNotFoundError for a missing one, FileExistsError for an existing version without force,
+    and ValueError, after removing the ONNX file, when ONNX Runtime differs from TensorFlow by
+    more than ONNX_TOLERANCE."""
+    check_name(name)
+    check_version(version)
     if checkpoint is None and run is None:
         run = training.newest_run()
     model = load_model(checkpoint, run)

@@ -1,11 +1,16 @@
 """The exported SavedModel and ONNX model on a tiny config: signature, parity with the Keras
-model, preprocessing, bad requests, atomic versions, ONNX Runtime against TensorFlow."""
+model, preprocessing, bad requests, atomic versions (a killed export included), the CLI's
+errors, ONNX Runtime against TensorFlow."""
 
 import dataclasses
 import importlib.util
 import json
 import os
 import pathlib
+import signal
+import subprocess
+import sys
+import zipfile
 
 import keras
 import numpy as np
@@ -27,7 +32,9 @@ CROP_PX = (40, 20)  # crops larger than the model's, so resizing is exercised
 # keypoints_2d in pixels: near 1000 px one float32 step is 6e-5 to 1.2e-4 px, so pixels are
 # compared relatively (1e-6 is about 10 steps).
 TOLERANCE = {"keypoints_3d": dict(rtol=0, atol=1e-5), "keypoints_2d": dict(rtol=1e-6, atol=1e-5)}
-CLI = pathlib.Path(__file__).resolve().parents[1] / "export.py"
+REPOSITORY = pathlib.Path(__file__).resolve().parents[1]
+CLI = REPOSITORY / "export.py"
+KILL_TIMEOUT_S = 300  # the killed export's subprocess: TensorFlow's import and one tiny model
 
 
 def _cli():
@@ -44,11 +51,16 @@ def model():
 
 
 @pytest.fixture(scope="module")
-def saved_model_dir(model, tmp_path_factory):
+def checkpoint(model, tmp_path_factory):
+    path = str(tmp_path_factory.mktemp("checkpoint") / "model.keras")
+    model.save(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def saved_model_dir(checkpoint, tmp_path_factory):
     """Exported through the CLI from a .keras checkpoint, as a user would."""
     root = tmp_path_factory.mktemp("export")
-    checkpoint = str(root / "model.keras")
-    model.save(checkpoint)
     _cli().main(["--checkpoint", checkpoint, "--export-root", str(root / "saved_models")])
     return str(root / "saved_models" / "hum3dil" / "1")
 
@@ -67,12 +79,26 @@ def _call(signature, batch, **changes):
     return {name: value.numpy() for name, value in signature(**inputs).items()}
 
 
+def _assert_outputs_close(actual, expected, tolerance=None):
+    """Every output of actual as expected's: equal validity, coordinates within TOLERANCE."""
+    for name in serve.OUTPUT_NAMES:
+        if name == "keypoints_2d_valid":
+            np.testing.assert_array_equal(actual[name], expected[name])
+        else:
+            np.testing.assert_allclose(actual[name], expected[name],
+                                       **(tolerance or TOLERANCE[name]))
+
+
+def _specs(specs):
+    return {name: (spec.dtype, spec.shape.as_list()) for name, spec in specs.items()}
+
+
 def test_signature_has_named_inputs_and_outputs(signature):
-    inputs = signature.structured_input_signature[1]
-    assert {name: (spec.dtype, spec.shape.as_list()) for name, spec in inputs.items()} == {
-        name: (spec.dtype, spec.shape.as_list()) for name, spec in serve.INPUT_SPECS.items()}
-    outputs = {name: spec.shape.as_list() for name, spec in signature.structured_outputs.items()}
-    assert outputs == {"keypoints_3d": [None, 14, 3], "keypoints_2d": [None, 14, 2]}
+    assert _specs(signature.structured_input_signature[1]) == _specs(serve.INPUT_SPECS)
+    assert _specs(signature.structured_outputs) == _specs(serve.OUTPUT_SPECS)
+    assert _specs(serve.OUTPUT_SPECS) == {
+        "keypoints_3d": (tf.float32, [None, 14, 3]), "keypoints_2d": (tf.float32, [None, 14, 2]),
+        "keypoints_2d_valid": (tf.bool, [None, 14])}
 
 
 @pytest.mark.parametrize("batch_size", [1, 5])
@@ -83,7 +109,8 @@ def test_saved_model_matches_keras_model(model, signature, batch_size, num_point
     served = _call(signature, batch)
     for name in serve.OUTPUT_NAMES:
         assert served[name].shape == (batch_size, *outputs[name].shape[1:])
-        np.testing.assert_allclose(served[name], outputs[name], **TOLERANCE[name])
+    _assert_outputs_close(served, outputs)
+    assert served["keypoints_2d_valid"].all()  # the rig's pedestrians are in view
 
 
 def _recentred(batch):
@@ -117,8 +144,7 @@ def test_preprocess_matches_the_input_pipeline():
 def test_raw_and_recentred_poses_give_the_same_answer(signature):
     batch = _batch(2, FEW)
     raw, recentred = _call(signature, batch), _call(signature, _recentred(batch))
-    for name in serve.OUTPUT_NAMES:
-        np.testing.assert_allclose(raw[name], recentred[name], rtol=1e-6, atol=1e-5)
+    _assert_outputs_close(raw, recentred, dict(rtol=1e-6, atol=1e-5))
 
 
 def test_select_points_keeps_valid_rows_and_pads_to_the_largest_count():
@@ -152,8 +178,7 @@ def test_serving_cost_follows_the_points_with_outputs_of_the_padded_computation(
                              for name, extra in (("points_box", [[0, 0]]), ("points_mask", []))})
     assert padded["points_box"].shape[1] == TINY.max_points
     outputs, outputs_padded = (model(x, training=False) for x in (inputs, padded))
-    for name in serve.OUTPUT_NAMES:
-        np.testing.assert_allclose(outputs[name], outputs_padded[name], **TOLERANCE[name])
+    _assert_outputs_close(outputs, outputs_padded)
 
 
 def test_zero_points_predict_from_the_image(signature):
@@ -164,10 +189,10 @@ def test_zero_points_predict_from_the_image(signature):
     no_rows = _call(signature, batch, num_points=np.zeros(2, np.int32),
                     points_vehicle=np.zeros((2, 0, 3), np.float32))
     with_points = _call(signature, batch)
-    for name in serve.OUTPUT_NAMES:
+    for name in ("keypoints_3d", "keypoints_2d"):
         assert np.isfinite(no_points[name]).all()
-        np.testing.assert_allclose(no_points[name], other_padding[name], **TOLERANCE[name])
-        np.testing.assert_allclose(no_points[name], no_rows[name], **TOLERANCE[name])
+    _assert_outputs_close(no_points, other_padding)
+    _assert_outputs_close(no_points, no_rows)
     assert not np.allclose(no_points["keypoints_3d"], with_points["keypoints_3d"], atol=1e-4)
 
 
@@ -179,6 +204,18 @@ def test_crop_box_partly_outside_the_image_is_taken_as_given(signature):
     assert all(np.isfinite(value).all() for value in outputs.values())
 
 
+def test_joints_behind_the_camera_are_marked_invalid(signature):
+    batch = _batch(2, FEW)
+    behind = np.array([-40.0, 0.0, 0.0], np.float32)  # the rig's boxes are 8-20 m ahead
+    box_3d = batch["box_3d"].copy()
+    box_3d[:, :3] += behind
+    outputs = _call(signature, batch, box_3d=box_3d,
+                    points_vehicle=batch["points_vehicle"] + behind)
+    assert outputs["keypoints_2d_valid"].dtype == bool
+    assert not outputs["keypoints_2d_valid"].any()
+    np.testing.assert_array_equal(outputs["keypoints_2d"], -1.0)  # Waymo's (-1, -1)
+
+
 def _bad_requests(batch):
     nan_points = batch["points_vehicle"].copy()
     nan_points[0, 0, 1] = np.nan
@@ -188,6 +225,10 @@ def _bad_requests(batch):
     outside[:, [0, 2]] = batch["width"][:, None] + [10.0, 50.0]
     empty = batch["crop_box"].copy()
     empty[:, 2] = empty[:, 0]
+    singular_pose = batch["pose"].copy()
+    singular_pose[:, :3, :3] = 0.0
+    huge_frame_pose = batch["frame_pose"].copy()
+    huge_frame_pose[:, 0, 3] = 1e300  # finite in float64, not once re-centred in float32
     return {
         "points_vehicle [B, N]": ({"points_vehicle": batch["points_vehicle"][..., 0]},
                                   "points_vehicle"),
@@ -201,6 +242,16 @@ def _bad_requests(batch):
         "num_points > N": ({"num_points": batch["num_points"] + 1}, "num_points"),
         "negative num_points": ({"num_points": -batch["num_points"]}, "num_points"),
         "batch sizes differ": ({"box_3d": batch["box_3d"][:1]}, "box_3d: batch size"),
+        "batch of 0": ({name: value[:0] for name, value in batch.items()},
+                       "image: expected a batch of at least 1 row"),
+        "all-zero extrinsic": ({"extrinsic": 0 * batch["extrinsic"]},
+                               "extrinsic: expected a rigid transform"),
+        "scaled extrinsic": ({"extrinsic": 2 * batch["extrinsic"]},
+                             "extrinsic: expected a rigid transform"),
+        "singular pose": ({"pose": singular_pose}, "pose: expected a rigid transform"),
+        "huge frame_pose": ({"frame_pose": huge_frame_pose}, "frame_pose: expected finite"),
+        "huge pose_timestamp": ({"pose_timestamp": batch["pose_timestamp"] + 1e300},
+                                "pose_timestamp: expected finite"),
     }
 
 
@@ -212,10 +263,21 @@ def test_bad_request_raises_an_error_naming_the_input(signature, case):
         _call(signature, batch, **changes)
 
 
-def test_wrong_dtype_is_refused(signature):
+def test_wrong_dtype_is_refused_and_check_dtypes_names_the_input(signature):
     batch = _batch(1, FEW)
-    with pytest.raises(tf.errors.InvalidArgumentError, match="expected to be a uint8 tensor"):
-        _call(signature, batch, image=batch["image"].astype(np.float32))
+    image = batch["image"].astype(np.float32)
+    # The signature knows positions only: inputs in alphabetical order, image is #7.
+    assert sorted(serve.INPUT_SPECS).index("image") == 7
+    with pytest.raises(tf.errors.InvalidArgumentError,
+                       match=r"input #7\(zero-based\) was expected to be a uint8 tensor"):
+        _call(signature, batch, image=image)
+    serve.check_dtypes(batch)
+    with pytest.raises(ValueError, match="^image: expected uint8, got float32$"):
+        serve.check_dtypes(dict(batch, image=image))
+    with pytest.raises(ValueError, match="^width: expected int32, got int64$"):
+        serve.check_dtypes(dict(batch, width=tf.constant(batch["width"], tf.int64)))
+    with pytest.raises(ValueError, match=r"missing \['box_3d'\], unknown \['box'\]"):
+        serve.check_dtypes({**{k: v for k, v in batch.items() if k != "box_3d"}, "box": 0})
 
 
 def test_next_version_and_no_overwrite_without_force(tmp_path, model):
@@ -251,6 +313,94 @@ def test_failed_export_leaves_no_version(tmp_path, model, monkeypatch):
     with pytest.raises(OSError, match="disk full"):
         export.save_serving_model(model, str(tmp_path / "hum3dil"))
     assert os.listdir(tmp_path / "hum3dil") == []
+
+
+# Run in a subprocess: SIGKILLed once the SavedModel is written into its temporary folder,
+# before the rename that publishes it.
+KILLED_EXPORT = """
+import os, signal, sys
+from hum3dil_tf import export
+
+def killed(temporary, target, force):
+    os.kill(os.getpid(), signal.SIGKILL)
+
+export._move_into_place = killed
+export.export(checkpoint=sys.argv[1], export_root=sys.argv[2])
+"""
+
+
+def test_killed_export_leaves_no_version_and_the_next_export_cleans_up(
+        tmp_path, checkpoint, model):
+    root = tmp_path / "saved_models"
+    process = subprocess.run(
+        [sys.executable, "-c", KILLED_EXPORT, checkpoint, str(root)], cwd=REPOSITORY,
+        env=dict(os.environ, TF_CPP_MIN_LOG_LEVEL="2", CUDA_VISIBLE_DEVICES=""),
+        capture_output=True, text=True, timeout=KILL_TIMEOUT_S)
+    assert process.returncode == -signal.SIGKILL, process.stderr[-2000:]
+    model_dir = root / "hum3dil"
+    [left] = os.listdir(model_dir)  # the temporary folder only, no numbered version
+    assert left.startswith(".tmp-") and (model_dir / left / "saved_model.pb").is_file()
+    assert export.next_version(str(model_dir)) == 1
+    export.save_serving_model(model, str(model_dir))
+    assert os.listdir(model_dir) == ["1"]
+
+
+def test_only_temporaries_of_gone_processes_are_removed(tmp_path):
+    gone = subprocess.Popen(["true"])
+    gone.wait()
+    mine = os.getpid()
+    for entry in (f".tmp-{gone.pid}-3-abc", f".tmp-{mine}-4-def", "3", ".tmp-notes"):
+        (tmp_path / entry).mkdir()
+    (tmp_path / f".tmp-{gone.pid}-3.onnx").write_text("half")
+    assert export.remove_stale_temporaries(str(tmp_path)) == [
+        f".tmp-{gone.pid}-3-abc", f".tmp-{gone.pid}-3.onnx"]
+    assert sorted(os.listdir(tmp_path)) == sorted(["3", f".tmp-{mine}-4-def", ".tmp-notes"])
+
+
+def _cli_error(capsys, *args):
+    """(exit status, stderr lines) of the export CLI run with args."""
+    with pytest.raises(SystemExit) as exit_info:
+        _cli().main(list(args))
+    return exit_info.value.code, capsys.readouterr().err.splitlines()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--name", "../escaped"], "name: expected"), (["--name", "a/b"], "name: expected"),
+    (["--name", ".."], "name: expected"), (["--version", "0"], "version: expected an integer >= 1"),
+    (["--version", "-2"], "version: expected an integer >= 1")])
+def test_cli_refuses_a_bad_name_or_version_in_one_line(tmp_path, checkpoint, capsys, args,
+                                                       message):
+    root = tmp_path / "root"
+    status, lines = _cli_error(capsys, "--checkpoint", checkpoint, "--export-root", str(root),
+                               *args)
+    assert status == 2 and len(lines) == 1 and message in lines[0]
+    assert os.listdir(tmp_path) == []  # nothing written, inside the root or outside it
+
+
+@pytest.mark.parametrize("content", ["junk", "a zip without a model"])
+def test_cli_names_a_junk_checkpoint_in_one_line(tmp_path, capsys, content):
+    path = tmp_path / "model.keras"
+    if content == "junk":
+        path.write_text("junk")
+    else:
+        with zipfile.ZipFile(path, "w") as archive:
+            archive.writestr("notes.txt", "not a model")
+    status, lines = _cli_error(capsys, "--checkpoint", str(path), "--export-root",
+                               str(tmp_path / "out"))
+    assert status == 2 and len(lines) == 1
+    assert f"{path}: cannot load it as a .keras model saved by training" in lines[0]
+
+
+def test_cli_reports_a_missing_checkpoint_and_an_existing_version_in_one_line(
+        tmp_path, checkpoint, capsys):
+    root = tmp_path / "out"
+    status, lines = _cli_error(capsys, "--checkpoint", str(tmp_path / "none.keras"),
+                               "--export-root", str(root))
+    assert status == 2 and len(lines) == 1 and "none.keras: no such Keras model file" in lines[0]
+    (root / "hum3dil" / "1").mkdir(parents=True)
+    status, lines = _cli_error(capsys, "--checkpoint", checkpoint, "--export-root", str(root),
+                               "--version", "1")
+    assert status == 2 and len(lines) == 1 and "exists; pass force (--force)" in lines[0]
 
 
 def test_cli_wrote_one_readable_version(saved_model_dir):

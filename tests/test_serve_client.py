@@ -1,10 +1,13 @@
 """The TF Serving client: requests built from dataset examples, fed through the exported
-SavedModel as TF Serving would, and a round trip through a local stand-in server."""
+SavedModel as TF Serving would, a round trip through a local stand-in server, and the errors
+of servers that answer something else or nothing (stubs on 127.0.0.1)."""
 
+import contextlib
 import dataclasses
 import http.server
 import json
 import threading
+import time
 
 import keras
 import numpy as np
@@ -22,6 +25,7 @@ TINY = dataclasses.replace(
     unet_filters=(4, 8), feature_dim=4, fourier_dim=8, embed_dim=16, num_layers=1,
     num_heads=2, mlp_dim=16)
 NUM_EXAMPLES = 3
+STALL_S, TIMEOUT_S = 2.0, 0.3  # a stub that answers after STALL_S, a client that waits less
 
 
 def _example(row, index, rng):
@@ -128,24 +132,57 @@ class _StandIn(http.server.BaseHTTPRequestHandler):
             status, body = 200, {"predictions": predictions}
         except tf.errors.InvalidArgumentError as error:
             status, body = 400, {"error": error.message}
+        self.answer(status, json.dumps(body).encode())
+
+    def answer(self, status, body):
         self.send_response(status)
         self.send_header("Content-Type", "application/json")
         self.end_headers()
-        self.wfile.write(json.dumps(body).encode())
+        self.wfile.write(body)
 
     def log_message(self, *args):
         pass
 
 
-@pytest.fixture
-def url(signature):
-    handler = type("Handler", (_StandIn,), {"signature": signature})
-    server = http.server.HTTPServer(("127.0.0.1", 0), handler)
+class _NotJson(_StandIn):
+    def do_POST(self):
+        self.rfile.read(int(self.headers["Content-Length"]))
+        self.answer(200, b"<html>502 Bad Gateway</html>")
+
+
+class _Stalls(_StandIn):
+    def do_POST(self):
+        time.sleep(STALL_S)
+
+
+class _OldModel(_StandIn):
+    """Answers like a model exported without keypoints_2d_valid."""
+
+    def do_POST(self):
+        self.rfile.read(int(self.headers["Content-Length"]))
+        row = {"keypoints_3d": np.zeros((14, 3)).tolist(),
+               "keypoints_2d": np.zeros((14, 2)).tolist()}
+        self.answer(200, json.dumps({"predictions": [row]}).encode())
+
+
+@contextlib.contextmanager
+def _serving(handler):
+    """The predict URL of an HTTP server on 127.0.0.1 (a free port) run by handler."""
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    server.daemon_threads = True
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()
-    yield f"http://127.0.0.1:{server.server_port}/v1/models/hum3dil:predict"
-    server.shutdown()
-    server.server_close()
+    try:
+        yield f"http://127.0.0.1:{server.server_port}/v1/models/hum3dil:predict"
+    finally:
+        server.shutdown()
+        server.server_close()
+
+
+@pytest.fixture
+def url(signature):
+    with _serving(type("Handler", (_StandIn,), {"signature": signature})) as predict_url:
+        yield predict_url
 
 
 def test_main_prints_the_mpjpe_of_the_answers(data_dir, signature, url, capsys):
@@ -167,6 +204,56 @@ def test_post_reports_the_servers_error(data_dir, url):
     request["instances"][0]["box_3d"][0] = float("inf")
     with pytest.raises(RuntimeError, match="HTTP 400.*box_3d: expected finite values"):
         client.post(url, request)
+
+
+def test_answer_holds_validity_as_bool(data_dir, url):
+    answer = client.parse_response(client.post(url, client.build_request(_rows(data_dir))))
+    assert {name: value.dtype for name, value in answer.items()} == {
+        "keypoints_3d": np.float32, "keypoints_2d": np.float32, "keypoints_2d_valid": bool}
+    assert answer["keypoints_2d_valid"].shape == (NUM_EXAMPLES, 14)
+
+
+def test_post_reports_an_answer_that_is_not_json(data_dir):
+    request = client.build_request(_rows(data_dir)[:1])
+    with _serving(_NotJson) as predict_url:
+        with pytest.raises(RuntimeError, match="the answer is not JSON.*502 Bad Gateway"):
+            client.post(predict_url, request)
+
+
+def test_post_reports_a_timeout(data_dir):
+    request = client.build_request(_rows(data_dir)[:1])
+    with _serving(_Stalls) as predict_url:
+        start = time.monotonic()
+        with pytest.raises(RuntimeError, match=f"no answer within {TIMEOUT_S:g} s"):
+            client.post(predict_url, request, timeout_s=TIMEOUT_S)
+        assert time.monotonic() - start < STALL_S
+
+
+def test_parse_response_reports_missing_outputs():
+    with pytest.raises(RuntimeError, match="expected predictions with .*keypoints_2d_valid"):
+        client.parse_response({"predictions": [{"keypoints_3d": [], "keypoints_2d": []}]})
+    with pytest.raises(RuntimeError, match="expected predictions"):
+        client.parse_response(["not", "a", "dict"])
+
+
+@pytest.mark.parametrize("handler, message", [
+    (_NotJson, "the answer is not JSON"), (_OldModel, "keypoints_2d_valid"),
+    (_Stalls, "no answer within")])
+def test_main_ends_with_one_line_for_a_bad_server(data_dir, capsys, handler, message):
+    with _serving(handler) as predict_url:
+        with pytest.raises(SystemExit) as exit_info:
+            client.main(["--url", predict_url, "--data", data_dir, "--n", "1",
+                         "--timeout-s", str(TIMEOUT_S)])
+    assert message in str(exit_info.value.code) and "\n" not in str(exit_info.value.code)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--n", "0"], "--n: expected at least 1 example, got 0"),
+    (["--timeout-s", "0"], "--timeout-s: expected > 0 s")])
+def test_main_refuses_bad_arguments(data_dir, capsys, args, message):
+    with pytest.raises(SystemExit) as exit_info:
+        client.main(["--url", "http://127.0.0.1:9/none", "--data", data_dir, *args])
+    assert exit_info.value.code == 2 and message in capsys.readouterr().err
 
 
 def test_npz_holds_the_inputs_for_saved_model_cli(data_dir, tmp_path, capsys):

@@ -1,7 +1,8 @@
 """The serving signature of an exported HUM3DIL model, and its inputs made from examples.
 
-`serving_default` takes one observation per batch row, with DESIGN.md §3 names (B = batch,
-N = points per row, any N >= 1, H x W = any crop size, the same for every row of a batch):
+`serving_default` takes one observation per batch row, with the dataset schema's names
+(B = batch >= 1, N = points per row, any N >= 0, H x W = any crop size, the same for every row
+of a batch):
 
 | input | dtype, shape | meaning |
 |---|---|---|
@@ -23,8 +24,13 @@ Poses and times are float64 so that raw WOD values (global translations ~1e4 m, 
 ~1.5e9 s) pass unharmed; the graph re-centres them as hum3dil_tf.data.schema does, so values
 already re-centred (as parsed from a dataset example) give the same answer.
 
-Outputs: `keypoints_3d` float32 [B,14,3] (laser order, vehicle frame, m) and `keypoints_2d`
-float32 [B,14,2] (the projected 3D joints, full-image px; index 13 is the head centre).
+Outputs: `keypoints_3d` float32 [B,14,3] (laser order, vehicle frame, m), `keypoints_2d`
+float32 [B,14,2] (the projected 3D joints, full-image px; index 13 is the head centre) and
+`keypoints_2d_valid` bool [B,14] (the projection is valid; an invalid one still gets finite,
+Waymo-defined pixels, e.g. (-1, -1) behind the camera: hum3dil_tf.camera).
+
+The signature checks dtypes by position only (`input #7(zero-based) was expected to be a
+uint8 tensor`, inputs in alphabetical order); `check_dtypes` names the input.
 """
 
 import os
@@ -54,8 +60,27 @@ INPUT_SPECS = {
     "frame_pose": tf.TensorSpec([None, 4, 4], tf.float64, name="frame_pose"),
     "box_3d": tf.TensorSpec([None, 7], tf.float32, name="box_3d"),
 }
-OUTPUT_NAMES = ("keypoints_3d", "keypoints_2d")
+OUTPUT_SPECS = {
+    "keypoints_3d": tf.TensorSpec([None, 14, 3], tf.float32, name="keypoints_3d"),
+    "keypoints_2d": tf.TensorSpec([None, 14, 2], tf.float32, name="keypoints_2d"),
+    "keypoints_2d_valid": tf.TensorSpec([None, 14], tf.bool, name="keypoints_2d_valid"),
+}
+OUTPUT_NAMES = tuple(OUTPUT_SPECS)
 SIGNATURE_NAME = "serving_default"
+
+
+def check_dtypes(inputs):
+    """Raises ValueError naming the input when the dict inputs (arrays or tensors) misses an
+    input of INPUT_SPECS, has one more, or has one of another dtype."""
+    missing = [name for name in INPUT_SPECS if name not in inputs]
+    unknown = [name for name in inputs if name not in INPUT_SPECS]
+    if missing or unknown:
+        raise ValueError(f"inputs: missing {missing}, unknown {unknown}; expected "
+                         f"{list(INPUT_SPECS)}")
+    for name, spec in INPUT_SPECS.items():
+        dtype = tf.as_dtype(inputs[name].dtype)
+        if dtype != spec.dtype:
+            raise ValueError(f"{name}: expected {spec.dtype.name}, got {dtype.name}")
 
 
 def inputs_from_example(parsed):

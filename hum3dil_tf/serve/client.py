@@ -8,10 +8,13 @@ Each example is one request in TF Serving's REST row format
 in size, so examples are not batched together. `--npz PATH` writes the inputs of the examples
 instead, for `saved_model_cli run --inputs` (docs/serving.md). Building requests
 (`build_request`) and reading answers (`parse_response`) are kept apart from sending (`post`).
+A server that cannot be reached, does not answer within `--timeout-s`, refuses a request or
+answers something else than TF Serving's JSON ends the client with a one-line error (status 1).
 """
 
 import argparse
 import json
+import sys
 import urllib.error
 import urllib.request
 
@@ -31,28 +34,42 @@ def build_request(rows):
 
 
 def parse_response(response):
-    """{output name: float32 array [B, ...]} from TF Serving's row-format answer."""
-    if "error" in response:
+    """{output name: array [B, ...] of its hum3dil_tf.serve.OUTPUT_SPECS dtype} from TF
+    Serving's row-format answer; RuntimeError for an error or an answer without them."""
+    if isinstance(response, dict) and "error" in response:
         raise RuntimeError(f"TF Serving: {response['error']}")
-    predictions = response["predictions"]
-    return {name: np.asarray([row[name] for row in predictions], np.float32)
-            for name in serve.OUTPUT_NAMES}
+    try:
+        return {name: np.asarray([row[name] for row in response["predictions"]],
+                                 spec.dtype.as_numpy_dtype)
+                for name, spec in serve.OUTPUT_SPECS.items()}
+    except (KeyError, TypeError) as error:
+        raise RuntimeError(f"TF Serving: expected predictions with {list(serve.OUTPUT_NAMES)}, "
+                           f"got {json.dumps(response)[:200]}") from error
 
 
 def post(url, request, timeout_s=60.0):
-    """POSTs request as JSON to url; returns the decoded JSON answer. An HTTP error raises
-    RuntimeError with TF Serving's message."""
+    """POSTs request as JSON to url; returns the decoded JSON answer. An HTTP error, no answer
+    within timeout_s or an answer that is not JSON raises RuntimeError saying which."""
     data = json.dumps(request).encode()
     http_request = urllib.request.Request(url, data=data,
                                           headers={"Content-Type": "application/json"})
     try:
         with urllib.request.urlopen(http_request, timeout=timeout_s) as answer:
-            return json.load(answer)
+            body = answer.read()
     except urllib.error.HTTPError as error:
         raise RuntimeError(f"{url}: HTTP {error.code}: {error.read().decode()}") from error
     except urllib.error.URLError as error:
+        if isinstance(error.reason, TimeoutError):
+            raise RuntimeError(f"{url}: no answer within {timeout_s:g} s") from error
         raise RuntimeError(f"{url}: cannot connect ({error.reason}); is TF Serving running?") \
             from error
+    except TimeoutError as error:  # while reading the answer
+        raise RuntimeError(f"{url}: no answer within {timeout_s:g} s") from error
+    try:
+        return json.loads(body)
+    except ValueError as error:
+        raise RuntimeError(f"{url}: the answer is not JSON ({error}): "
+                           f"{body[:200].decode(errors='replace')!r}") from error
 
 
 def mpjpe(examples, predictions):
@@ -89,6 +106,10 @@ def main(argv=None):
     parser.add_argument("--npz", help="write the examples' inputs (one batch) to this .npz "
                                       "for saved_model_cli instead of sending them")
     args = parser.parse_args(argv)
+    if args.n < 1:
+        parser.error(f"--n: expected at least 1 example, got {args.n}")
+    if args.timeout_s <= 0:
+        parser.error(f"--timeout-s: expected > 0 s, got {args.timeout_s:g}")
     examples = serve.read_examples(args.data, args.split, args.n)
     rows = [serve.inputs_from_example(example) for example in examples]
     if args.npz:
@@ -99,8 +120,11 @@ def main(argv=None):
         return
     if not args.url:
         parser.error("--url is required unless --npz is given")
-    answers = [parse_response(post(args.url, build_request([row]), args.timeout_s))
-               for row in rows]
+    try:
+        answers = [parse_response(post(args.url, build_request([row]), args.timeout_s))
+                   for row in rows]
+    except RuntimeError as error:
+        sys.exit(f"{parser.prog}: error: {error}")
     predictions = {name: np.concatenate([answer[name] for answer in answers])
                    for name in serve.OUTPUT_NAMES}
     print(json.dumps({"examples": len(rows), **mpjpe(examples, predictions)}, indent=1))
