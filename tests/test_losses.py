@@ -12,12 +12,20 @@ def _random(shape, scale=1.0):
     return tf.constant(RNG.normal(scale=scale, size=shape), tf.float32)
 
 
-def test_loss_3d_is_the_mean_distance_over_labelled_joints():
-    pred, true = _random([3, 14, 3]), _random([3, 14, 3])
-    visibility = RNG.integers(0, 3, size=[3, 14])
+def _per_sample_mean(distances, labelled):
+    """The paper's reduction, written out: mean over each sample's labelled joints, then over
+    the samples that have any."""
+    per_sample = [d[m].mean() for d, m in zip(distances, labelled) if m.any()]
+    return np.mean(per_sample)
+
+
+def test_loss_3d_is_the_mean_over_samples_of_the_mean_over_their_labelled_joints():
+    pred, true = _random([4, 14, 3]), _random([4, 14, 3])
+    visibility = RNG.integers(0, 3, size=[4, 14])
+    visibility[2] = 0  # a sample without 3D labels does not count
     labelled = visibility > 0
     distances = np.linalg.norm(pred.numpy() - true.numpy(), axis=-1)
-    expected = distances[labelled].mean()
+    expected = _per_sample_mean(distances, labelled)
     got = losses.loss_3d(pred, true, tf.constant(visibility, tf.int32))
     np.testing.assert_allclose(got.numpy(), expected, rtol=1e-5)
 
@@ -64,7 +72,7 @@ def test_loss_2d_excludes_joint_13_and_invalid_projections():
     visibility = np.full([2, 14], 2, np.int32)
     counted = valid.copy()
     counted[:, 13] = False
-    expected = np.linalg.norm(pred.numpy() - true.numpy(), axis=-1)[counted].mean()
+    expected = _per_sample_mean(np.linalg.norm(pred.numpy() - true.numpy(), axis=-1), counted)
     got = losses.loss_2d(pred, tf.constant(valid), true, visibility)
     np.testing.assert_allclose(got.numpy(), expected, rtol=1e-5)
 
@@ -84,3 +92,16 @@ def test_an_example_with_only_2d_labels_counts_only_in_loss_2d():
         l2d.numpy(),
         losses.loss_2d(pred_2d[1:], valid[1:], true_2d[1:], visibility_2d[1:]).numpy(), rtol=1e-6)
     assert losses.loss_2d(pred_2d[:1], valid[:1], true_2d[:1], visibility_2d[:1]).numpy() == 0
+
+
+def test_a_sample_weighs_the_same_whatever_its_number_of_labelled_joints():
+    # Sample 0: one labelled joint 1 m off; sample 1: 14 labelled joints exactly right.
+    # Per sample, then over samples: (1 + 0) / 2. Pooled over joints it would be 1 / 15.
+    pred = np.zeros([2, 14, 3], np.float32)
+    true = np.zeros([2, 14, 3], np.float32)
+    true[0, 4] = [1.0, 0.0, 0.0]
+    visibility = np.zeros([2, 14], np.int32)
+    visibility[0, 4] = 2
+    visibility[1] = 1
+    got = losses.loss_3d(tf.constant(pred), tf.constant(true), tf.constant(visibility))
+    np.testing.assert_allclose(got.numpy(), 0.5, atol=2e-4)  # EPSILON: 1e-4 m a joint
