@@ -83,6 +83,11 @@ class HUM3DIL(keras.Model):
         self.loss_2d_tracker = keras.metrics.Mean(name="loss_2d")
         self.mpjpe_3d_tracker = keras.metrics.Mean(name="mpjpe_3d_cm")
 
+    def set_pose_prior(self, pose_box_m):
+        """Sets the pose the joint head predicts about (and, untrained, predicts): [14, 3] in
+        the box frame (m), e.g. hum3dil_tf.data.statistics.mean_pose_box_m of the train split."""
+        self.joint_head.set_pose_prior(pose_box_m)
+
     @property
     def image_channels(self):
         """Channels of the U-Net's input."""

@@ -27,7 +27,7 @@ import tensorflow as tf
 
 from hum3dil_tf import plots
 from hum3dil_tf.config import ModelConfig, TrainConfig
-from hum3dil_tf.data import pipeline, schema
+from hum3dil_tf.data import pipeline, schema, statistics
 from hum3dil_tf.model import INPUT_KEYS, build_model
 
 MONITOR = "val_mpjpe_3d_cm"
@@ -190,6 +190,8 @@ def train(model_config, train_config, data_dir, run_dir, resume=False, strategy_
             model = keras.saving.load_model(checkpoint)
         else:
             model = build_model(model_config, train_config.lambda_2d)
+            # The untrained model predicts the mean training pose (layers.JointHead).
+            model.set_pose_prior(statistics.mean_pose_box_m(data_dir, "train"))
             model.compile(optimizer=make_optimizer(train_config, steps))
 
     print(describe_devices())
