@@ -20,7 +20,8 @@ Latency: batch 1, --repeats calls, median and 90th percentile. Throughput: batch
 examples/s over the median of --batch-repeats calls.
 
 FLOPs are counted on the model's TensorFlow graph at the benchmarked shapes: 2 per
-multiply-add of every matrix product, einsum and convolution op (CONTRACTION_OPS). Elementwise
+multiply-add of every matrix product, einsum and convolution op (CONTRACTION_OPS: plain,
+depthwise and transposed convolutions). Elementwise
 work (activations, normalisation, softmax, masking, the camera model) is not counted, so
 efficiency = counted FLOPs x examples/s / the dense float32 matmul rate measured in the same
 run (benchmarks.common.matmul_gflops, the best of a measurement at the start and at the end) is
@@ -51,7 +52,8 @@ PADDED = "xla_padded"  # xla with max_points point tokens, whatever the point co
 SERVING_PATH = "saved_model"
 POINT_COUNTS = (64, 384, 1024)
 MEAN_WOD_POINTS = 384
-CONTRACTION_OPS = ("MatMul", "BatchMatMul", "BatchMatMulV2", "BatchMatMulV3", "Einsum", "Conv2D")
+CONTRACTION_OPS = ("MatMul", "BatchMatMul", "BatchMatMulV2", "BatchMatMulV3", "Einsum", "Conv2D",
+                   "DepthwiseConv2dNative", "Conv2DBackpropInput")
 OUTPUT_M, OUTPUT_PX = "keypoints_3d", "keypoints_2d"  # (m), (px)
 
 
@@ -88,6 +90,12 @@ def _contraction_flops(op):
     if op.type == "Conv2D":
         kernel_h, kernel_w, channels_in, _ = op.inputs[1].shape.as_list()
         return 2 * output.num_elements() * kernel_h * kernel_w * channels_in
+    if op.type == "DepthwiseConv2dNative":  # one kernel_h x kernel_w filter per output channel
+        kernel_h, kernel_w, _, _ = op.inputs[1].shape.as_list()
+        return 2 * output.num_elements() * kernel_h * kernel_w
+    if op.type == "Conv2DBackpropInput":  # a transposed convolution (Keras' Conv2DTranspose)
+        kernel_h, kernel_w, channels_out, _ = op.inputs[1].shape.as_list()
+        return 2 * op.inputs[2].shape.num_elements() * kernel_h * kernel_w * channels_out
     a = op.inputs[0].shape
     transposed = op.get_attr("transpose_a" if op.type == "MatMul" else "adj_x")
     inner = a[-2] if transposed else a[-1]

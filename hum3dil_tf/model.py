@@ -32,8 +32,12 @@ def make_backbone(config):
             config.embed_dim, config.num_joints, config.num_layers, config.num_heads,
             config.mlp_dim, config.dropout, name="backbone")
     if config.backbone == "pointnet":
-        return PointNetEncoder(config.embed_dim, config.num_joints, name="backbone")
-    return PointNet2Encoder(config.embed_dim, config.num_joints, name="backbone")
+        return PointNetEncoder(config.embed_dim, config.num_joints,
+                               mlp_widths=config.pointnet_mlp_widths, name="backbone")
+    return PointNet2Encoder(config.embed_dim, config.num_joints,
+                            num_centroids=config.pointnet2_num_centroids,
+                            mlp_widths=config.pointnet2_mlp_widths,
+                            global_mlp_widths=config.pointnet2_global_mlp_widths, name="backbone")
 
 
 @keras.saving.register_keras_serializable(package="hum3dil")
@@ -69,7 +73,7 @@ class HUM3DIL(keras.Model):
         for name in ("crop_height_px", "crop_width_px"):
             if getattr(config, name) % self.unet.size_multiple_px:
                 raise ValueError(f"config.{name}: {getattr(config, name)} is not divisible by "
-                                 f"{self.unet.size_multiple_px} (2^(len(unet_filters) - 1))")
+                                 f"{self.unet.size_multiple_px} (2^len(unet_filters))")
         self.camera_projection = CameraProjection(name="camera_projection")
         self.depth_map = (DepthMap(config.crop_height_px, config.crop_width_px, name="depth_map")
                           if config.use_depth else None)

@@ -1,12 +1,32 @@
 """Parameter count of a HUM3DIL preset per component, beside the paper's figures.
 
-    python -m hum3dil_tf.summary --preset paper [--json]
+    python -m hum3dil_tf.summary --preset paper [--backbone transformer] [--json]
+
+Counts are of every weight, trainable or not (BatchNorm moving statistics and the fixed Random
+Fourier Features frequencies included), as Keras' count_params. Components: `unet`,
+`point_tokens` (the Random Fourier Features frequencies), the backbone under its config name
+(`transformer`, with the token embedding, the joint tokens and the final LayerNorm;
+`pointnet` or `pointnet++`), `head`.
+
+--json prints one object:
+    preset, backbone                  the preset's name and config.backbone
+    total_params                      the whole model
+    paper_total_params                the paper's total (Zanfir et al., CoRL 2022)
+    unet_params, transformer_params,  each component ("pointnet_params" or
+    head_params, point_tokens_params  "pointnet++_params" in place of transformer_params)
+    paper_unet_params, paper_transformer_params, paper_head_params
+                                      the paper's figure beside each component it reports
+                                      (only the backbone the paper counts: the Transformer)
+    components                        {name: {"params": int, "paper_params": int or null,
+                                      "relative_difference": (params - paper) / paper or
+                                      null}}, the same numbers per component, plus "total"
 """
 
 import argparse
+import dataclasses
 import json
 
-from hum3dil_tf.config import PRESETS, get_preset
+from hum3dil_tf.config import BACKBONES, PRESETS, get_preset
 from hum3dil_tf.model import build_model
 
 # Zanfir et al., CoRL 2022: parameters of the full model.
@@ -30,6 +50,23 @@ def relative_differences(counts):
             for name, count in counts.items() if name in PAPER_PARAMS}
 
 
+def report(preset, counts, backbone):
+    """The --json object (module docstring) of component_params' counts."""
+    differences = relative_differences(counts)
+    result = {"preset": preset, "backbone": backbone, "total_params": counts["total"],
+              "paper_total_params": PAPER_PARAMS["total"]}
+    for name, count in counts.items():
+        if name != "total":
+            result[f"{name}_params"] = count
+            if name in PAPER_PARAMS:
+                result[f"paper_{name}_params"] = PAPER_PARAMS[name]
+    result["components"] = {
+        name: {"params": count, "paper_params": PAPER_PARAMS.get(name),
+               "relative_difference": differences.get(name)}
+        for name, count in counts.items()}
+    return result
+
+
 def format_table(counts):
     differences = relative_differences(counts)
     lines = [f"{'component':<14}{'params':>12}{'paper':>12}{'rel. diff':>11}"]
@@ -43,16 +80,18 @@ def format_table(counts):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--preset", default="paper", choices=sorted(PRESETS))
+    parser.add_argument("--backbone", choices=BACKBONES,
+                        help="count this backbone instead of the preset's (Table 3 rows)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
-    counts = component_params(build_model(get_preset(args.preset)))
+    config = get_preset(args.preset)
+    if args.backbone:
+        config = dataclasses.replace(config, backbone=args.backbone)
+    counts = component_params(build_model(config))
     if args.json:
-        components = {name: count for name, count in counts.items() if name != "total"}
-        print(json.dumps({"preset": args.preset, "total_params": counts["total"],
-                          "components": components, "paper": PAPER_PARAMS,
-                          "relative_difference": relative_differences(counts)}))
+        print(json.dumps(report(args.preset, counts, config.backbone)))
     else:
-        print(f"preset {args.preset}")
+        print(f"preset {args.preset}, backbone {config.backbone}")
         print(format_table(counts))
 
 

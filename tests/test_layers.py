@@ -7,6 +7,7 @@ import tensorflow as tf
 from hum3dil_tf.layers import (DepthMap, JointHead, PixelSampling, PointTokens,
                                RandomFourierFeatures, TransformerEncoder,
                                TransformerEncoderLayer, UNet)
+from hum3dil_tf.layers.point_tokens import CAMERA_DIM
 from hum3dil_tf.layers.transformer_encoder_layer import key_padding_bias
 
 RNG = np.random.default_rng(0)
@@ -80,14 +81,54 @@ def test_random_fourier_features_are_fixed_seeded_and_on_the_unit_circle():
         RandomFourierFeatures(7)
 
 
+def _unet_params(filters, input_channels, output_dim):
+    """Parameters of UNet's topology, layer by layer (BatchNorm: 4 per channel)."""
+    def conv(c_in, c_out, k):
+        return k * k * c_in * c_out + c_out
+
+    def separable(c_in, c_out):  # 3x3 depthwise (no bias) + 1x1 pointwise with bias
+        return 9 * c_in + c_in * c_out + c_out
+
+    count = conv(input_channels, filters[0], 3) + 4 * filters[0]
+    width = filters[0]
+    for w in filters[1:]:
+        count += separable(width, w) + separable(w, w) + 2 * 4 * w + conv(width, w, 1)
+        width = w
+    for w in reversed(filters):
+        count += conv(width, w, 3) + conv(w, w, 3) + 2 * 4 * w + conv(width, w, 1)
+        width = w
+    return count + conv(width, output_dim, 3)
+
+
 def test_unet_output_shape_and_paper_parameter_count():
     unet = UNet(filters=(4, 8, 16), output_dim=5)
+    assert unet.size_multiple_px == 8
     assert unet(_floats(2, 16, 8, 4)).shape == (2, 16, 8, 5)
-    paper = UNet(filters=(32, 64, 128, 256), output_dim=32)
+    assert unet.count_params() == _unet_params((4, 8, 16), 4, 5)
+    # The paper's figure: Keras' image-segmentation U-Net with RGB + D in, 128 features out.
+    assert _unet_params((32, 64, 128, 256), 3, 3) == 2_058_979  # that example, as published
+    paper = UNet(filters=(32, 64, 128, 256), output_dim=128)
     paper.build((1, 128, 64, 4))
-    assert abs(paper.count_params() / 2_095_392 - 1) < 0.05
-    with pytest.raises(ValueError, match="divisible by 4"):
-        UNet(filters=(4, 8, 16)).build((1, 18, 8, 4))
+    assert paper.count_params() == 2_095_392
+    # The ablations drop input channels: only the stem's kernel shrinks (9 x 32 per channel).
+    for channels in (3, 1):
+        ablation = UNet(filters=(32, 64, 128, 256), output_dim=128)
+        ablation.build((1, 128, 64, channels))
+        assert paper.count_params() - ablation.count_params() == 9 * 32 * (4 - channels)
+    with pytest.raises(ValueError, match="divisible by 8"):
+        UNet(filters=(4, 8, 16)).build((1, 20, 8, 4))
+
+
+def test_unet_features_see_the_whole_crop():
+    """The bottleneck is 4 x 2 cells for a 32 x 16 input: a change in the top-left pixel
+    reaches the bottom-right output, through the residual blocks alone."""
+    unet = UNet(filters=(4, 8, 16), output_dim=3)
+    images = _floats(1, 32, 16, 2)
+    corner = np.zeros((1, 32, 16, 2), "float32")
+    corner[0, 0, 0] = 10.0
+    before, changed = unet(images).numpy(), unet(images + corner).numpy()
+    assert changed.shape == (1, 32, 16, 3)
+    assert not np.allclose(before[0, -1, -1], changed[0, -1, -1], atol=1e-6)
 
 
 def test_point_tokens_hold_camera_features_and_position():
@@ -97,7 +138,7 @@ def test_point_tokens_hold_camera_features_and_position():
     mask = tf.constant([[1.0, 1.0, 0.0]])
     raw = PointTokens(use_rff=False)(intrinsic, image_size_px, pixel_features, points, mask)
     raw = raw.numpy()
-    assert raw.shape == (1, 3, 9 + 4 + 3)
+    assert CAMERA_DIM == 9 and raw.shape == (1, 3, 9 + 4 + 3)
     np.testing.assert_allclose(raw[0, 0, :9], [2.0, 2.0, 0.5, 0.5, 0.1, 0.2, 0.3, 0.4, 0.5],
                                rtol=1e-6)
     np.testing.assert_allclose(raw[0, :2, 9:13], pixel_features.numpy()[0, :2])
@@ -145,9 +186,15 @@ def test_encoder_layer_attention_equals_keras_multi_head_attention_with_a_boolea
 
 
 def test_transformer_and_head_parameter_counts_match_the_paper():
+    # The paper's token: camera vector, D_f = 128 pixel features, D_p = 128 Fourier features.
+    token_dim = CAMERA_DIM + 128 + 128
     encoder = _encoder(embed_dim=256, num_layers=4, num_heads=8, mlp_dim=1024)
-    encoder.build((1, 1024, 105))
-    assert abs(encoder.count_params() / 3_229_696 - 1) < 0.05
+    encoder.build((1, 1024, token_dim))
+    layer = 4 * (256 * 256 + 256) + 2 * 2 * 256 + (256 * 1024 + 1024) + (1024 * 256 + 256)
+    assert layer == 789_760
+    expected = 4 * layer + (token_dim * 256 + 256) + 14 * 256 + 2 * 256
+    assert encoder.count_params() == expected == 3_231_232
+    assert abs(encoder.count_params() / 3_229_696 - 1) < 0.005
     head = JointHead()
     assert head(_floats(1, 14, 256)).shape == (1, 14, 3)
     assert head.count_params() == 256 * 3 + 3

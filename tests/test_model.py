@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import re
 
 import keras
 import numpy as np
@@ -118,8 +119,8 @@ def test_output_shapes_of_each_ablation(changes):
 def test_bad_configs_and_inputs_raise_clear_errors():
     with pytest.raises(ValueError, match="use_rgb and use_depth"):
         HUM3DIL(dataclasses.replace(TINY, use_rgb=False, use_depth=False))
-    with pytest.raises(ValueError, match="crop_width_px"):
-        HUM3DIL(dataclasses.replace(TINY, crop_width_px=18))
+    with pytest.raises(ValueError, match="crop_width_px: 20 is not divisible by 8"):
+        HUM3DIL(dataclasses.replace(TINY, crop_width_px=20))  # 2^3: three U-Net widths
     model = build_model(TINY)
     inputs = dummy_inputs(TINY, 1)
     with pytest.raises(ValueError, match="missing keys.*box_3d"):
@@ -130,18 +131,43 @@ def test_bad_configs_and_inputs_raise_clear_errors():
         model(dict(inputs, crop_box=tf.constant([[10.0, 10.0, 10.0, 50.0]])))
 
 
-def test_paper_preset_parameter_count_is_within_5_percent():
+def test_paper_preset_parameter_count_matches_the_paper():
     counts = summary.component_params(build_model(get_preset("paper")))
-    assert abs(counts["total"] / summary.PAPER_PARAMS["total"] - 1) < 0.05
+    assert counts["unet"] == summary.PAPER_PARAMS["unet"]
     assert counts["head"] == summary.PAPER_PARAMS["head"]
+    for name in ("transformer", "total"):
+        assert abs(counts[name] / summary.PAPER_PARAMS[name] - 1) < 0.005
+    assert counts["point_tokens"] == 3 * 128 // 2  # the fixed Fourier frequencies B
     assert counts["total"] == sum(v for k, v in counts.items() if k != "total")
 
 
 def test_summary_json(capsys):
-    summary.main(["--preset", "small", "--json"])
+    summary.main(["--preset", "paper", "--json"])
     report = json.loads(capsys.readouterr().out)
-    assert set(report["components"]) == {"unet", "point_tokens", "transformer", "head"}
-    assert report["total_params"] == sum(report["components"].values()) > 0
+    assert report["preset"] == "paper" and report["backbone"] == "transformer"
+    assert report["unet_params"] == report["paper_unet_params"] == 2_095_392
+    assert report["paper_head_params"] == 771
+    assert report["paper_transformer_params"] == 3_229_696
+    assert abs(report["transformer_params"] / 3_229_696 - 1) < 0.005
+    assert report["paper_total_params"] == 5_325_859
+    assert abs(report["total_params"] / 5_325_859 - 1) < 0.005
+    components = report["components"]
+    assert set(components) == {"unet", "point_tokens", "transformer", "head", "total"}
+    assert report["total_params"] == components["total"]["params"] == sum(
+        report[f"{name}_params"] for name in ("unet", "point_tokens", "transformer", "head"))
+    assert components["unet"]["relative_difference"] == 0.0
+    for name in ("unet", "transformer", "head"):
+        assert components[name]["params"] == report[f"{name}_params"]
+        assert components[name]["paper_params"] == report[f"paper_{name}_params"]
+    assert components["point_tokens"]["paper_params"] is None
+
+
+def test_summary_json_of_another_backbone(capsys):
+    summary.main(["--preset", "small", "--backbone", "pointnet", "--json"])
+    report = json.loads(capsys.readouterr().out)
+    assert report["backbone"] == "pointnet" and "transformer_params" not in report
+    assert report["total_params"] == sum(
+        report[f"{name}_params"] for name in ("unet", "point_tokens", "pointnet", "head"))
 
 
 def test_keras_save_load_round_trip(tmp_path):
@@ -182,6 +208,10 @@ def test_every_trainable_weight_gets_a_gradient():
         if variable.path.endswith("attention/key/bias"):
             # Softmax ignores a shift shared by all keys, and q . b_key is one: the key bias
             # has no gradient but rounding noise.
+            assert largest < 1e-6, variable.path
+        elif re.search(r"unet/(stem_conv|(down|up)_\d+_conv_\d+)/bias$", variable.path):
+            # These convolutions feed a BatchNorm, which subtracts the batch mean in training:
+            # their biases (there for the paper's parameter count) get rounding noise only.
             assert largest < 1e-6, variable.path
         else:
             assert largest > 1e-6, variable.path

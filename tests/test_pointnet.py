@@ -1,13 +1,18 @@
 """PointNet / PointNet++ encoders (Table 3 backbones) and their masked point-set ops."""
 
+import dataclasses
+
 import keras
 import numpy as np
 import pytest
 import tensorflow as tf
 
+from hum3dil_tf.config import get_preset
 from hum3dil_tf.layers import point_ops
+from hum3dil_tf.layers.point_tokens import CAMERA_DIM
 from hum3dil_tf.layers.pointnet import PointNetEncoder
 from hum3dil_tf.layers.pointnet2 import PointNet2Encoder
+from hum3dil_tf.model import make_backbone
 
 EMBED_DIM = 8
 TOKEN_DIM = 5
@@ -207,3 +212,26 @@ def test_pointnet2_rejects_sizes_of_different_lengths():
 def test_rejects_points_without_three_coordinates(make):
     with pytest.raises(ValueError, match="points_xyz"):
         make()(tf.zeros((1, 8, TOKEN_DIM)), tf.zeros((1, 8, 2)), tf.ones((1, 8)))
+
+
+@pytest.mark.parametrize("preset", ["paper", "small"])
+def test_presets_size_the_pointnets_like_their_transformer(preset):
+    """Table 3 compares backbones: each preset's PointNets hold between half and twice the
+    parameters of its Transformer."""
+    config = get_preset(preset)
+    tokens_shape = (1, config.max_points, CAMERA_DIM + config.feature_dim + config.fourier_dim)
+    counts = {}
+    for backbone in ("transformer", "pointnet", "pointnet++"):
+        layer = make_backbone(dataclasses.replace(config, backbone=backbone))
+        layer.build(tokens_shape, (1, config.max_points, 3))
+        counts[backbone] = layer.count_params()
+    for backbone in ("pointnet", "pointnet++"):
+        assert 0.5 <= counts[backbone] / counts["transformer"] <= 2.0, (backbone, counts)
+
+
+def test_squared_distances_equal_the_summed_squared_differences():
+    rng = np.random.default_rng(11)
+    a, b = (tf.constant(rng.normal(size=shape).astype("float32")) for shape in
+            ((2, 5, 3), (2, 7, 3)))
+    expected = tf.reduce_sum(tf.square(a[:, :, None, :] - b[:, None, :, :]), -1)
+    np.testing.assert_array_equal(point_ops.squared_distances(a, b), expected)

@@ -14,6 +14,18 @@ def _first_index(condition):
     return tf.reduce_min(tf.where(condition, tf.range(n), n), axis=-1)
 
 
+def squared_distances(a_xyz, b_xyz):
+    """[B, S, N] squared distances between a_xyz [B, S, 3] and b_xyz [B, N, 3].
+
+    Summed one coordinate at a time, (dx^2 + dy^2) + dz^2: the same values as reducing a
+    [B, S, N, 3] difference over its last axis, without making that tensor (about twice as
+    fast on a CPU). Not |a|^2 + |b|^2 - 2ab, which is faster still but rounds differently
+    near the ball's boundary.
+    """
+    terms = [tf.square(a_xyz[:, :, None, i] - b_xyz[:, None, :, i]) for i in range(3)]
+    return (terms[0] + terms[1]) + terms[2]
+
+
 def farthest_point_sample(points_xyz, mask, num_centroids):
     """Indices [B, S] int32 of S = num_centroids real points spread by farthest point sampling.
 
@@ -35,7 +47,7 @@ def farthest_point_sample(points_xyz, mask, num_centroids):
     def pick(i, last, nearest_d2, picks):
         picks = picks.write(i, last)
         last_xyz = tf.gather(points_xyz, last, batch_dims=1)  # [B, 3]
-        d2 = tf.reduce_sum(tf.square(points_xyz - last_xyz[:, None, :]), axis=-1)
+        d2 = squared_distances(last_xyz[:, None, :], points_xyz)[:, 0]
         nearest_d2 = tf.minimum(nearest_d2, d2)  # padding stays at -1
         # Ties (repeats, duplicate points) go to the lowest index: tf.argmax leaves them open.
         farthest = _first_index(nearest_d2 == tf.reduce_max(nearest_d2, axis=-1, keepdims=True))
@@ -54,7 +66,7 @@ def ball_query(points_xyz, mask, centroid_indices, radius_m, num_samples):
     none (only when the centroid is a padded point) is filled with the centroid itself.
     """
     centroids_xyz = tf.gather(points_xyz, centroid_indices, batch_dims=1)  # [B, S, 3]
-    d2 = tf.reduce_sum(tf.square(centroids_xyz[:, :, None, :] - points_xyz[:, None, :, :]), -1)
+    d2 = squared_distances(centroids_xyz, points_xyz)
     inside = (d2 <= radius_m ** 2) & (mask[:, None, :] > 0)  # [B, S, N]
     n = tf.shape(points_xyz)[1]
     candidates = tf.where(inside, tf.range(n), n)

@@ -7,19 +7,31 @@ from hum3dil_tf.layers.random_fourier_features import RandomFourierFeatures
 
 # Focal lengths are divided by this (px) so that the camera values are of order 1.
 FOCAL_SCALE_PX = 1000.0
+# Length of the camera vector K in every token.
+CAMERA_DIM = 9
 
 
 @keras.saving.register_keras_serializable(package="hum3dil")
 class PointTokens(keras.layers.Layer):
     """Concatenates, per point, the camera parameters, its pixel features and its encoding.
 
-    K (9 values, the same for every token of an example) = [f_u / 1000, f_v / 1000,
-    c_u / width, c_v / height, k1, k2, p1, p2, k3]. The point's position is encoded by Random
-    Fourier Features (use_rff) or is the raw box-frame xyz. Padding tokens are zeros.
+    K (CAMERA_DIM = 9 values, the same for every token of an example) = [f_u / 1000,
+    f_v / 1000, c_u / width, c_v / height, k1, k2, p1, p2, k3]: all of WOD's intrinsics, the
+    values that map a camera-frame direction to a pixel. The paper puts "the camera parameters"
+    in every token without listing them; these are the ones that change between WOD cameras
+    (focal lengths, principal point, distortion), scaled to order 1 (focal lengths in
+    thousands of px, the principal point as a fraction of the image size; the distortion
+    coefficients are already small). The extrinsics and the rolling shutter are left out: the
+    points are in the box frame and their pixels are computed outside the network. The paper's
+    Transformer count (3,229,696) fits a token of D_f + D_p + 3 with our embedding, joint tokens
+    and final LayerNorm; with 9 camera values and D_f = D_p = 128 our Transformer has
+    3,231,232 parameters (+0.05 %), so the count cannot tell the two apart.
+    The point's position is encoded by Random Fourier Features (use_rff) or is the raw
+    box-frame xyz. Padding tokens are zeros.
 
     Call: `layer(intrinsic, image_size_px, pixel_features, points_box, mask)` with intrinsic
     [B, 9], image_size_px [B, 2] (full image width, height), pixel_features [B, N, D_f],
-    points_box [B, N, 3] (m) and mask [B, N] -> tokens [B, N, 9 + D_f + D_p] (D_p =
+    points_box [B, N, 3] (m) and mask [B, N] -> tokens [B, N, CAMERA_DIM + D_f + D_p] (D_p =
     fourier_dim with use_rff, else 3).
 
     Args:
@@ -36,8 +48,8 @@ class PointTokens(keras.layers.Layer):
 
     def build(self, intrinsic_shape, image_size_px_shape, pixel_features_shape,
               points_box_shape):
-        if intrinsic_shape[-1] != 9:
-            raise ValueError(f"intrinsic: expected shape [B, 9], got {intrinsic_shape}")
+        if intrinsic_shape[-1] != CAMERA_DIM:
+            raise ValueError(f"intrinsic: expected shape [B, {CAMERA_DIM}], got {intrinsic_shape}")
         if self.use_rff:
             self.fourier = RandomFourierFeatures(
                 self.fourier_dim, self.fourier_sigma, self.seed, name="fourier")
@@ -45,7 +57,7 @@ class PointTokens(keras.layers.Layer):
 
     @staticmethod
     def camera_values(intrinsic, image_size_px):
-        """[B, 9] normalised intrinsics (see the class docstring)."""
+        """[B, CAMERA_DIM] normalised intrinsics (see the class docstring)."""
         focal = intrinsic[:, 0:2] / FOCAL_SCALE_PX
         centre = intrinsic[:, 2:4] / image_size_px
         return tf.concat([focal, centre, intrinsic[:, 4:]], axis=-1)
@@ -54,14 +66,14 @@ class PointTokens(keras.layers.Layer):
         position = self.fourier(points_box) if self.use_rff else points_box
         camera = self.camera_values(intrinsic, image_size_px)
         camera = tf.broadcast_to(camera[:, None, :],
-                                 tf.concat([tf.shape(points_box)[:2], [9]], axis=0))
+                                 tf.concat([tf.shape(points_box)[:2], [CAMERA_DIM]], axis=0))
         tokens = tf.concat([camera, pixel_features, position], axis=-1)
         return tokens * tf.cast(mask, tokens.dtype)[..., None]
 
     def compute_output_shape(self, intrinsic_shape, image_size_px_shape, pixel_features_shape,
                              points_box_shape):
         position_dim = self.fourier_dim if self.use_rff else 3
-        return (*points_box_shape[:-1], 9 + pixel_features_shape[-1] + position_dim)
+        return (*points_box_shape[:-1], CAMERA_DIM + pixel_features_shape[-1] + position_dim)
 
     def get_config(self):
         config = super().get_config()

@@ -1,101 +1,132 @@
-"""U-Net (Ronneberger et al., 2015) turning the [RGB; D] crop into a pixel feature map F."""
+"""U-Net-like encoder-decoder turning the [RGB; D] crop into a pixel feature map F."""
 
 import keras
+
+# Kernel of every spatial convolution and of the max-pools.
+KERNEL_SIZE = 3
 
 
 @keras.saving.register_keras_serializable(package="hum3dil")
 class UNet(keras.layers.Layer):
-    """Encoder-decoder with skip connections, randomly initialised.
+    """Xception-style U-Net with residual blocks, randomly initialised.
 
-    Each encoder level is two 3x3 convolutions (Conv -> BatchNorm -> ReLU), followed by a 2x2
-    max-pool except at the last (bottleneck) level. Each decoder level mirrors one encoder
-    level: bilinear 2x upsampling, a 3x3 convolution to that level's width, concatenation with
-    the encoder's output at that resolution (the skip), then two 3x3 convolutions. A final 1x1
-    convolution maps to output_dim channels. With filters (32, 64, 128, 256) the decoder widths
-    are 256 (the bottleneck), 128, 64, 32, as in the paper.
+    With filters (w_0, w_1, ..., w_n):
+      stem:   3x3 stride-2 Conv2D to w_0, BatchNorm, ReLU.
+      down blocks, one per w_1 ... w_n: [ReLU, 3x3 SeparableConv2D to w, BatchNorm] x 2, a 3x3
+              stride-2 max-pool ("same" padding), plus a residual: a 1x1 stride-2 Conv2D to w of
+              the block's input.
+      up blocks, one per w_n ... w_0: [ReLU, 3x3 Conv2DTranspose to w, BatchNorm] x 2, x2
+              nearest upsampling, plus a residual: a 1x1 Conv2D to w of the block's input
+              upsampled x2.
+      output: a 3x3 Conv2D to output_dim channels (linear).
+    Every convolution has a bias. The stem and the n down blocks each halve the resolution and
+    the n + 1 up blocks each double it, so the output is at the input resolution. The blocks
+    put ReLU before each convolution and BatchNorm after it, and add the residual after the
+    pooling (or upsampling). There are no skip connections across the bottleneck: the residuals
+    carry the information past each block.
 
-    Call: images [B, H, W, C_in] -> features [B, H, W, output_dim]. H and W must be divisible
-    by 2^(len(filters) - 1).
+    With the paper's widths (32, 64, 128, 256), 4 input channels (RGB and depth) and
+    output_dim = D_f = 128 the layer has 2,095,392 parameters (BatchNorm moving statistics
+    included), HUM3DIL's figure: this is the U-Net of Keras' image-segmentation example
+    ("Image segmentation with a U-Net-like architecture") with a 4-channel input and a
+    128-feature output convolution.
+
+    Call: images [B, H, W, C_in] -> features [B, H, W, output_dim]. H and W must be multiples
+    of size_multiple_px = 2^len(filters).
 
     Args:
-        filters: encoder widths, shallow to deep.
+        filters: widths w_0 (the stem) to w_n (the deepest down block); the up blocks use
+            them in reverse. At least 2.
         output_dim: channels of the output feature map (D_f).
     """
 
-    def __init__(self, filters=(32, 64, 128, 256), output_dim=32, **kwargs):
+    def __init__(self, filters=(32, 64, 128, 256), output_dim=128, **kwargs):
         super().__init__(**kwargs)
         self.filters = tuple(filters)
         self.output_dim = output_dim
         if len(self.filters) < 2:
-            raise ValueError(f"filters: expected at least 2 levels, got {self.filters}")
+            raise ValueError(f"filters: expected at least 2 widths, got {self.filters}")
 
     @property
     def size_multiple_px(self):
-        """H and W of the input must be multiples of this."""
-        return 2 ** (len(self.filters) - 1)
-
-    def _conv_bn_relu(self, width, name):
-        return [keras.layers.Conv2D(width, 3, padding="same", use_bias=False, name=f"{name}_conv"),
-                keras.layers.BatchNormalization(name=f"{name}_bn"),
-                keras.layers.ReLU(name=f"{name}_relu")]
+        """H and W of the input must be multiples of this (the stem and each down block halve
+        them; the up blocks double them back)."""
+        return 2 ** len(self.filters)
 
     def build(self, input_shape):
         if len(input_shape) != 4 or input_shape[-1] is None:
             raise ValueError(f"images: expected shape [B, H, W, C] with known C, got {input_shape}")
-        height, width = input_shape[1], input_shape[2]
-        for name, size in (("height", height), ("width", width)):
+        for name, size in (("height", input_shape[1]), ("width", input_shape[2])):
             if size is not None and size % self.size_multiple_px:
                 raise ValueError(f"images: {name} {size} px is not divisible by "
-                                 f"{self.size_multiple_px} (2^(len(filters) - 1))")
-        self.encoder = [self._conv_bn_relu(f, f"enc{i}_a") + self._conv_bn_relu(f, f"enc{i}_b")
-                        for i, f in enumerate(self.filters)]
-        self.pool = keras.layers.MaxPooling2D(2, name="pool")
-        self.up = keras.layers.UpSampling2D(2, interpolation="bilinear", name="up")
-        self.decoder = []
-        for i in reversed(range(len(self.filters) - 1)):
-            f = self.filters[i]
-            self.decoder.append((self._conv_bn_relu(f, f"dec{i}_up"),
-                                 self._conv_bn_relu(f, f"dec{i}_a") +
-                                 self._conv_bn_relu(f, f"dec{i}_b")))
-        self.output_conv = keras.layers.Conv2D(self.output_dim, 1, name="output_conv")
-        # Build every sublayer with its known input shape.
-        shape = tuple(input_shape)
-        skip_shapes = []
-        for level, layers in enumerate(self.encoder):
-            if level:
-                shape = self.pool.compute_output_shape(shape)
-            shape = self._build_sequence(layers, shape)
-            skip_shapes.append(shape)
-        for (up_layers, conv_layers), skip_shape in zip(self.decoder, reversed(skip_shapes[:-1])):
-            shape = self._build_sequence(up_layers, self.up.compute_output_shape(shape))
-            shape = self._build_sequence(conv_layers, (*shape[:-1], shape[-1] + skip_shape[-1]))
+                                 f"{self.size_multiple_px} (2^len(filters))")
+        conv = keras.layers.Conv2D
+        self.stem_conv = conv(self.filters[0], KERNEL_SIZE, strides=2, padding="same",
+                              name="stem_conv")
+        self.stem_norm = keras.layers.BatchNormalization(name="stem_norm")
+        shape = self._build_chain((self.stem_conv, self.stem_norm), tuple(input_shape))
+
+        self.down_blocks = []
+        for i, width in enumerate(self.filters[1:]):
+            block = {
+                "convs": [keras.layers.SeparableConv2D(width, KERNEL_SIZE, padding="same",
+                                                       name=f"down_{i}_conv_{j}")
+                          for j in range(2)],
+                "norms": [keras.layers.BatchNormalization(name=f"down_{i}_norm_{j}")
+                          for j in range(2)],
+                "pool": keras.layers.MaxPooling2D(KERNEL_SIZE, strides=2, padding="same",
+                                                  name=f"down_{i}_pool"),
+                "residual": conv(width, 1, strides=2, padding="same",
+                                 name=f"down_{i}_residual"),
+            }
+            self._build_chain((block["residual"],), shape)
+            shape = self._build_chain(
+                (block["convs"][0], block["norms"][0], block["convs"][1], block["norms"][1],
+                 block["pool"]), shape)
+            self.down_blocks.append(block)
+
+        self.upsample = keras.layers.UpSampling2D(2, name="upsample")
+        self.up_blocks = []
+        for i, width in enumerate(reversed(self.filters)):
+            block = {
+                "convs": [keras.layers.Conv2DTranspose(width, KERNEL_SIZE, padding="same",
+                                                       name=f"up_{i}_conv_{j}")
+                          for j in range(2)],
+                "norms": [keras.layers.BatchNormalization(name=f"up_{i}_norm_{j}")
+                          for j in range(2)],
+                "residual": conv(width, 1, padding="same", name=f"up_{i}_residual"),
+            }
+            self._build_chain((self.upsample, block["residual"]), shape)
+            shape = self._build_chain(
+                (block["convs"][0], block["norms"][0], block["convs"][1], block["norms"][1],
+                 self.upsample), shape)
+            self.up_blocks.append(block)
+
+        self.output_conv = conv(self.output_dim, KERNEL_SIZE, padding="same", name="output_conv")
         self.output_conv.build(shape)
 
     @staticmethod
-    def _build_sequence(layers, shape):
+    def _build_chain(layers, shape):
+        """Builds layers one after the other from `shape`; returns the last output shape."""
         for layer in layers:
-            layer.build(shape)
+            if not layer.built:
+                layer.build(shape)
             shape = layer.compute_output_shape(shape)
         return shape
 
     @staticmethod
-    def _run_sequence(layers, x, training):
-        for layer in layers:
-            x = layer(x, training=training)
+    def _block_convs(block, x, training):
+        for conv, norm in zip(block["convs"], block["norms"]):
+            x = norm(conv(keras.ops.relu(x)), training=training)
         return x
 
     def call(self, images, training=None):
-        x = images
-        skips = []
-        for level, layers in enumerate(self.encoder):
-            if level:
-                x = self.pool(x)
-            x = self._run_sequence(layers, x, training)
-            skips.append(x)
-        for (up_layers, conv_layers), skip in zip(self.decoder, reversed(skips[:-1])):
-            x = self._run_sequence(up_layers, self.up(x), training)
-            x = keras.ops.concatenate([x, skip], axis=-1)
-            x = self._run_sequence(conv_layers, x, training)
+        x = keras.ops.relu(self.stem_norm(self.stem_conv(images), training=training))
+        for block in self.down_blocks:
+            x = block["pool"](self._block_convs(block, x, training)) + block["residual"](x)
+        for block in self.up_blocks:
+            x = (self.upsample(self._block_convs(block, x, training))
+                 + block["residual"](self.upsample(x)))
         return self.output_conv(x)
 
     def compute_output_shape(self, input_shape):
