@@ -137,6 +137,14 @@ def test_minutes_per_variant_become_one_step_count(recorded, synthetic_data, tmp
     assert [(c["train"].epochs, c["train"].steps_per_epoch) for c in recorded] == [(4, 21)] * 2
 
 
+def test_set_overrides_model_config_fields_of_every_variant(recorded, synthetic_data, tmp_path):
+    cli.main(["ablations", *BUDGET, "--data", synthetic_data, "--variants", "full,no_rgb",
+              "--set", "fourier_sigma=10", "--set", "use_depth=false", "--out", str(tmp_path)])
+    no_rgb, full = recorded
+    assert (full["model"].fourier_sigma, full["model"].use_depth) == (10.0, False)
+    assert no_rgb["model"] == dataclasses.replace(full["model"], use_rgb=False)
+
+
 def test_heatmap_checks_shapes_and_leaves_missing_cells_blank(tmp_path):
     grid = np.array([[3.0, np.nan, 2.0], [1.0, 4.0, 5.0]])
     path = sweep.error_heatmaps(str(tmp_path / "a" / "map.png"), [0, 0.1], [0.1, 0.25, 0.5],
@@ -152,6 +160,9 @@ def test_heatmap_checks_shapes_and_leaves_missing_cells_blank(tmp_path):
     (["ablations", "--steps", "2", "--minutes-per-variant", "1"], "not allowed with"),
     (["sweep", "--fracs-3d", "1.5"], "fraction in"),
     (["sweep", "--lambdas", "-1"], ">= 0"),
+    (["ablations", "--set", "fourier_sigmaa=1"], "FIELD one of"),
+    (["ablations", "--set", "fourier_sigma=x"], "fourier_sigma: expected a float"),
+    (["ablations", "--set", "use_rgb=yes"], "use_rgb: expected true or false"),
 ])
 def test_bad_arguments_name_the_flag(argv, message, capsys):
     with pytest.raises(SystemExit):

@@ -47,6 +47,27 @@ def _non_negative(text):
     return value
 
 
+def _override(text):
+    """FIELD=VALUE of a ModelConfig field -> (field, value of the field's type)."""
+    field, _, value = text.partition("=")
+    fields = {f.name: f for f in dataclasses.fields(configs.ModelConfig)}
+    if field not in fields or not value:
+        raise argparse.ArgumentTypeError(
+            f"expected FIELD=VALUE with FIELD one of {', '.join(fields)}, got {text!r}")
+    default = getattr(configs.ModelConfig(), field)
+    if isinstance(default, bool):
+        if value not in ("true", "false"):
+            raise argparse.ArgumentTypeError(f"{field}: expected true or false, got {value!r}")
+        return field, value == "true"
+    if isinstance(default, tuple):
+        return field, tuple(int(v) for v in value.split(","))
+    try:
+        return field, type(default)(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{field}: expected a {type(default).__name__}, got {value!r}") from None
+
+
 def parse_args(argv=None):
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--preset", choices=sorted(configs.PRESETS), default="small")
@@ -67,6 +88,10 @@ def parse_args(argv=None):
     common.add_argument("--seed", type=int, default=0)
     common.add_argument("--augment", action="store_true",
                         help="flip / point jitter / colour jitter (not in the paper)")
+    common.add_argument("--set", dest="overrides", type=_override, action="append", default=[],
+                        metavar="FIELD=VALUE",
+                        help="override a ModelConfig field of the preset, e.g. "
+                             "--set fourier_sigma=10 (repeatable)")
     common.add_argument("--out", default=DEFAULT_OUT, help="folder for the result files")
     common.add_argument("--runs", help=f"folder for the run folders "
                                        f"(default {DEFAULT_RUNS}/<command>)")
@@ -116,7 +141,11 @@ def _steps(args, model_config, train_config, data_dir):
 
 def main(argv=None):
     args = parse_args(argv)
-    model_config = dataclasses.replace(configs.get_preset(args.preset), seed=args.seed)
+    try:
+        model_config = dataclasses.replace(configs.get_preset(args.preset), seed=args.seed,
+                                           **dict(args.overrides))
+    except ValueError as error:
+        sys.exit(f"experiments: --set: {error}")
     train_config = configs.TrainConfig(
         lambda_2d=args.lambda_2d, frac_3d=args.frac_3d, batch_size=args.batch_size,
         epochs=args.epochs, learning_rate=args.lr, lr_decay_rate=args.lr_decay, seed=args.seed,
