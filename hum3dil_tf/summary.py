@@ -6,14 +6,16 @@ Counts are of every weight, trainable or not (BatchNorm moving statistics and th
 Fourier Features frequencies included), as Keras' count_params. Components: `unet`,
 `point_tokens` (the Random Fourier Features frequencies), the backbone under its config name
 (`transformer`, with the token embedding, the joint tokens and the final LayerNorm;
-`pointnet` or `pointnet++`), `head`.
+`pointnet` or `pointnet++`), `head` (the linear head's Dense), `pose_prior` (the fixed pose,
+box frame, that the head's output is added to).
 
 --json prints one object:
     preset, backbone                  the preset's name and config.backbone
     total_params                      the whole model
     paper_total_params                the paper's total (Zanfir et al., CoRL 2022)
     unet_params, transformer_params,  each component ("pointnet_params" or
-    head_params, point_tokens_params  "pointnet++_params" in place of transformer_params)
+    head_params, point_tokens_params, "pointnet++_params" in place of transformer_params)
+    pose_prior_params
     paper_unet_params, paper_transformer_params, paper_head_params
                                       the paper's figure beside each component it reports
                                       (only the backbone the paper counts: the Transformer)
@@ -36,11 +38,14 @@ PAPER_PARAMS = {"unet": 2_095_392, "transformer": 3_229_696, "head": 771, "total
 def component_params(model):
     """{component: parameter count (trainable and not)} of a built HUM3DIL model; the backbone
     is keyed by its config name ("transformer" includes the embedding and the joint tokens);
-    point_tokens holds the fixed Random Fourier Features frequencies."""
+    point_tokens holds the fixed Random Fourier Features frequencies; head is the linear head
+    (the paper's 771) and pose_prior the fixed pose it predicts about."""
+    head = model.joint_head.dense.count_params()
     return {"unet": model.unet.count_params(),
             "point_tokens": model.point_tokens.count_params(),
             model.config.backbone: model.backbone.count_params(),
-            "head": model.joint_head.count_params(),
+            "head": head,
+            "pose_prior": model.joint_head.count_params() - head,
             "total": model.count_params()}
 
 

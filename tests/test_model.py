@@ -138,6 +138,7 @@ def test_paper_preset_parameter_count_matches_the_paper():
     for name in ("transformer", "total"):
         assert abs(counts[name] / summary.PAPER_PARAMS[name] - 1) < 0.005
     assert counts["point_tokens"] == 3 * 128 // 2  # the fixed Fourier frequencies B
+    assert counts["pose_prior"] == 14 * 3
     assert counts["total"] == sum(v for k, v in counts.items() if k != "total")
 
 
@@ -152,9 +153,10 @@ def test_summary_json(capsys):
     assert report["paper_total_params"] == 5_325_859
     assert abs(report["total_params"] / 5_325_859 - 1) < 0.005
     components = report["components"]
-    assert set(components) == {"unet", "point_tokens", "transformer", "head", "total"}
+    names = ("unet", "point_tokens", "transformer", "head", "pose_prior")
+    assert set(components) == {*names, "total"}
     assert report["total_params"] == components["total"]["params"] == sum(
-        report[f"{name}_params"] for name in ("unet", "point_tokens", "transformer", "head"))
+        report[f"{name}_params"] for name in names)
     assert components["unet"]["relative_difference"] == 0.0
     for name in ("unet", "transformer", "head"):
         assert components[name]["params"] == report[f"{name}_params"]
@@ -167,7 +169,8 @@ def test_summary_json_of_another_backbone(capsys):
     report = json.loads(capsys.readouterr().out)
     assert report["backbone"] == "pointnet" and "transformer_params" not in report
     assert report["total_params"] == sum(
-        report[f"{name}_params"] for name in ("unet", "point_tokens", "pointnet", "head"))
+        report[f"{name}_params"] for name in ("unet", "point_tokens", "pointnet", "head",
+                                              "pose_prior"))
 
 
 def test_keras_save_load_round_trip(tmp_path):
