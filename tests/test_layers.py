@@ -197,7 +197,18 @@ def test_transformer_and_head_parameter_counts_match_the_paper():
     assert abs(encoder.count_params() / 3_229_696 - 1) < 0.005
     head = JointHead()
     assert head(_floats(1, 14, 256)).shape == (1, 14, 3)
-    assert head.count_params() == 256 * 3 + 3
+    trainable = sum(int(np.prod(w.shape)) for w in head.trainable_weights)
+    assert trainable == 256 * 3 + 3  # the paper's 771; the pose prior [14, 3] is not trained
+
+
+def test_an_untrained_head_predicts_its_pose_prior():
+    head = JointHead()
+    head.build((None, 14, 8))
+    prior = np.random.default_rng(0).normal(size=(14, 3)).astype(np.float32)
+    head.set_pose_prior(prior)
+    # Within 2 cm: the kernel starts small, not zero (every upstream weight gets a gradient).
+    np.testing.assert_allclose(head(_floats(2, 14, 8)).numpy(),
+                               np.broadcast_to(prior, (2, 14, 3)), atol=0.02)
 
 
 @pytest.mark.parametrize("layer", [

@@ -31,4 +31,4 @@ def test_an_untrained_model_predicts_its_pose_prior(synthetic_data):
     model.set_pose_prior(prior)
     outputs = model(dummy_inputs(model.config, batch_size=2))
     np.testing.assert_allclose(outputs["keypoints_3d_box"].numpy(),
-                               np.broadcast_to(prior, (2, 14, 3)), atol=1e-6)
+                               np.broadcast_to(prior, (2, 14, 3)), atol=0.02)  # m

@@ -2,6 +2,8 @@
 
 import keras
 
+KERNEL_STDDEV = 1e-3
+
 
 @keras.saving.register_keras_serializable(package="hum3dil")
 class JointHead(keras.layers.Layer):
@@ -9,11 +11,13 @@ class JointHead(keras.layers.Layer):
     whose output is added to a fixed pose prior.
 
     The prior [num_joints, 3] (box frame, m) is a non-trainable weight, zeros unless set with
-    `set_pose_prior` (training sets it to the mean training pose). The Dense kernel starts at
-    zeros, so an untrained model predicts the prior: with Keras' default (Glorot) kernel on
-    LayerNorm-ed features the untrained joints land about 1 m from the box centre in every
-    coordinate, and training spends its first hundreds of steps undoing that offset. The
-    paper does not say how its head is initialised.
+    `set_pose_prior` (training sets it to the mean training pose). The Dense kernel starts
+    small (truncated normal, stddev KERNEL_STDDEV: about 1.6 cm of output on 256 LayerNorm-ed
+    features), so an untrained model predicts the prior within centimetres, while every weight
+    upstream still gets a gradient from the first step. With Keras' default (Glorot) kernel
+    the untrained joints land about 1 m from the box centre in every coordinate, and training
+    spends its first hundreds of steps undoing that offset. The paper does not say how its
+    head is initialised.
 
     Call: joint features [B, J, embed_dim] -> joints [B, J, 3] in the box frame (m).
 
@@ -29,7 +33,9 @@ class JointHead(keras.layers.Layer):
         if input_shape[-2] not in (None, self.num_joints):
             raise ValueError(f"joint features: expected {self.num_joints} joints, got shape "
                              f"{input_shape}")
-        self.dense = keras.layers.Dense(3, kernel_initializer="zeros", name="dense")
+        self.dense = keras.layers.Dense(
+            3, kernel_initializer=keras.initializers.TruncatedNormal(stddev=KERNEL_STDDEV),
+            name="dense")
         self.dense.build(input_shape)
         self.pose_prior = self.add_weight(shape=(self.num_joints, 3), initializer="zeros",
                                           trainable=False, name="pose_prior")
