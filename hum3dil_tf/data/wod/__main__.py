@@ -9,7 +9,8 @@ convert: v1 inputs are tfrecord files or folders of them, v2 inputs are roots ho
 folder per component; the WOD split of each comes from its path (a folder named training or
 validation) unless --wod-split says it. Without --runner it converts in this process with a
 progress bar; with --runner it runs the Apache Beam pipeline (optional extra). Both end with a
-summary of what was kept and, by reason, what was dropped.
+summary of what was kept and, by reason, what was dropped, and exit 1 with a one-line error when
+no example was kept (all of the input corrupt, or nothing to convert in it).
 """
 
 import argparse
@@ -59,6 +60,8 @@ def _convert(args, beam_args):
         summary = convert.write_local(args.format, args.input, args.output, options,
                                       args.wod_split, args.num_shards)
     print(summary.text())
+    if summary.nothing_kept():
+        raise SystemExit(f"error: {summary.nothing_kept()}")
 
 
 def _inspect(args):
@@ -80,7 +83,8 @@ def main(argv=None):
             raise SystemExit(f"unknown arguments: {rest}")
         else:
             _inspect(args)
-    except (ValueError, FileNotFoundError, FileExistsError) as error:  # paths or flags, not data
+    except (ValueError, FileNotFoundError, FileExistsError, NotADirectoryError) as error:
+        # paths or flags, not data
         raise SystemExit(f"error: {error}") from error
 
 

@@ -68,8 +68,16 @@ def list_units(data_format, inputs, wod_split=None):
 
 
 def check_output(output_dir):
-    """Raises FileExistsError when output_dir already holds shards (stale shards would mix
-    with the new ones)."""
+    """Raises NotADirectoryError when output_dir, or the nearest of its folders that exists,
+    is a file, and FileExistsError when output_dir already holds shards (stale shards would
+    mix with the new ones)."""
+    path = output_dir
+    while path and not tf.io.gfile.exists(path):
+        parent = os.path.dirname(path.rstrip("/"))
+        path = parent if parent != path else ""
+    if path and not tf.io.gfile.isdir(path):
+        where = "is a file" if path == output_dir else f"is inside {path}, a file"
+        raise NotADirectoryError(f"--output {output_dir} {where}: give a new or empty folder")
     for split in schema.SPLITS:
         if schema.split_files(output_dir, split):
             raise FileExistsError(f"{output_dir}/{split} already holds shards; convert into an "
@@ -102,6 +110,16 @@ class Summary:
 
     def dropped(self):
         return {reason: self.counts[reason] for reason in examples.DROP_REASONS}
+
+    def nothing_kept(self):
+        """None when an example was kept, else one line saying what became of the input."""
+        if sum(self.kept().values()):
+            return None
+        dropped = {reason: n for reason, n in self.dropped().items() if n}
+        if not dropped:
+            return "nothing converted: the input holds no pedestrian label"
+        return ("nothing converted: every pedestrian label or file was dropped ("
+                + ", ".join(f"{reason} {n}" for reason, n in dropped.items()) + ")")
 
     def text(self):
         kept, dropped = self.kept(), self.dropped()

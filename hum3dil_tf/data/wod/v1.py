@@ -139,6 +139,9 @@ def frame_sensors(frame):
         raise CorruptError(str(error)) from error
 
 
+_FRAMING_BYTES = 16  # a tfrecord's length (8), its CRC (4) and the data's CRC (4)
+
+
 def _error_text(error):
     """The message of a TensorFlow error without its op and function-node decorations."""
     return re.sub(r"\{\{.*?\}\}|\[Op:\w+\]|\s*name:\s*$", "", error.message).strip()
@@ -146,21 +149,28 @@ def _error_text(error):
 
 def frames(path) -> Iterator:
     """(index, Frame proto or CorruptError) for each record of a tfrecord file; a damaged
-    framing gives one CorruptError for the rest of the file."""
+    framing gives one CorruptError for the rest of the file, and so do bytes at its end too few
+    for a record header (which TensorFlow's reader takes for the end of the file)."""
     records = iter(tf.data.TFRecordDataset(path))
-    index = 0
+    index, read = 0, 0
     while True:
         try:
             record = next(records)
         except StopIteration:
+            left = tf.io.gfile.stat(path).length - read
+            if left > 0:
+                yield index, CorruptError(
+                    f"{path}: {left} bytes from record {index} on are not a record (truncated?)")
             return
         except tf.errors.DataLossError as error:
             yield index, CorruptError(
                 f"{path}: damaged from record {index} on, rest of the file skipped: "
                 f"{_error_text(error)}")
             return
+        record = record.numpy()
+        read += len(record) + _FRAMING_BYTES
         try:
-            yield index, proto.Frame.FromString(record.numpy())
+            yield index, proto.Frame.FromString(record)
         except DecodeError as error:
             yield index, CorruptError(f"{path}: record {index} is not a Frame: {error}")
         index += 1
