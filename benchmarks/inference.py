@@ -197,7 +197,7 @@ def points_scaling(model, config, runners, repeats):
         timed = [inputs for inputs, _ in calls]
         if name in ("keras", "xla"):
             timed += [padded for _, padded in calls]
-        seconds = common.time_interleaved([lambda x=x: run(x) for x in timed], repeats)
+        seconds = common.time_interleaved([lambda x=x, run=run: run(x) for x in timed], repeats)
         for i, (num_points, _, served, _, reference) in enumerate(cases):
             latency = common.percentiles_ms(seconds[i])
             row = {"num_points": num_points, "point_tokens": int(served["points_box"].shape[1]),
@@ -244,7 +244,7 @@ def run_benchmark(preset, batch_size, num_points, repeats, batch_repeats, scalin
                    flops["total"]) for name in RUNTIMES}
     runs[PADDED] = (runners["xla"], padded, flops_padded["total"])
     figures = {}
-    for name, (run, inputs, batch_flops) in runs.items():
+    for name, (run, inputs, _) in runs.items():
         print(f"measuring {name} ...", flush=True)
         figures[name] = measure_runtime(run, inputs[1], inputs[batch_size], batch_size,
                                         repeats, batch_repeats)

@@ -101,7 +101,8 @@ def _parse_calibration(calibration, batch_shape):
     key = "rolling_shutter_direction"
     direction = _tensor(calibration[key], name(key), (), batch_shape, "[...]")
     direction = _require(
-        direction, (direction == tf.round(direction)) & (direction >= 1) & (direction <= 5),
+        direction, (direction == tf.round(direction)) & (direction >= TOP_TO_BOTTOM)
+        & (direction <= GLOBAL_SHUTTER),
         f"{name(key)}: expected 1 (top->bottom), 2 (left->right), 3 (bottom->top), "
         f"4 (right->left) or 5 (global)")
     out[key] = tf.cast(direction, tf.int32)

@@ -17,6 +17,8 @@ import numpy as np
 
 from hum3dil_tf import keypoints
 
+CM_PER_M = 100.0  # errors are computed in m, reported in cm
+
 PCK_THRESHOLDS = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5)
 OKS_THRESHOLDS = (0.5, 0.55, 0.6, 0.65, 0.7, 0.75, 0.8, 0.85, 0.9, 0.95)
 PEM_MISMATCH_PENALTY_M = 0.25
@@ -210,7 +212,7 @@ def pem(pred, true, true_visibility, pred_visibility, mismatch_penalty_m=PEM_MIS
 
 
 def _cm(value_m):
-    return None if value_m is None else 100.0 * value_m
+    return None if value_m is None else CM_PER_M * value_m
 
 
 def _threshold_keys(pck_values):
@@ -265,5 +267,6 @@ def summarize(pred_3d, true_3d, vis_3d, box_3d, pred_2d, true_2d, vis_2d, box_2d
         "pck_2d": _threshold_keys(pck_2d),
         "oks_ap_3d": oks_ap(oks_3d),
         "pem_3d_cm": _cm(pem_3d_m),
-        "per_joint_mpjpe_3d_cm": dict(zip(keypoints.LASER_NAMES, (100.0 * per_joint_m).tolist())),
+        "per_joint_mpjpe_3d_cm": dict(zip(keypoints.LASER_NAMES,
+                                          (CM_PER_M * per_joint_m).tolist())),
     }

@@ -12,7 +12,7 @@ import keras
 import numpy as np
 import tensorflow as tf
 
-from hum3dil_tf import losses
+from hum3dil_tf import losses, metrics
 from hum3dil_tf.camera import CALIBRATION_KEYS, IMAGE_METADATA_KEYS, image_to_crop_px
 from hum3dil_tf.config import ModelConfig
 from hum3dil_tf.geometry import box_to_vehicle
@@ -22,7 +22,6 @@ from hum3dil_tf.layers import (CameraProjection, DepthMap, JointHead, PixelSampl
 
 INPUT_KEYS = ("image", "crop_box", "points_box", "points_mask", "box_3d",
               *CALIBRATION_KEYS, *IMAGE_METADATA_KEYS)
-CM_PER_M = 100.0
 
 
 def make_backbone(config):
@@ -157,7 +156,7 @@ class HUM3DIL(keras.Model):
                                  labels["keypoints_3d_visibility"])
         loss_2d = losses.loss_2d(outputs["keypoints_2d"], outputs["keypoints_2d_valid"],
                                  labels["keypoints_2d"], labels["keypoints_2d_visibility"])
-        errors_cm = CM_PER_M * losses.joint_distances(
+        errors_cm = metrics.CM_PER_M * losses.joint_distances(
             outputs["keypoints_3d_box"], labels["keypoints_3d_box"], labelled_3d, epsilon=0.0)
         terms = {"loss": loss_3d + self.lambda_2d * loss_2d, "loss_3d": loss_3d,
                  "loss_2d": loss_2d}

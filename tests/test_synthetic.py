@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
-from hum3dil_tf import camera, keypoints, rig as rig_lib
+from hum3dil_tf import camera, geometry_np, keypoints, rig as rig_lib
 from hum3dil_tf.data import schema, show
 from hum3dil_tf.data.synthetic import (__main__ as cli, body, camera_rays, ego, generator,
                                        labels, lidar, materials, raycast)
@@ -80,7 +80,7 @@ def test_every_field_respects_the_schema(dataset):
         box = example["box/3d"]
         assert 0.2 < box[3] < 2.5 and 0.2 < box[4] < 2.5 and 0.9 < box[5] < 2.2
         points = example["lidar/points"]
-        assert lidar.inside_box(points, box, CONFIG.box_margin_m + 1e-4).all()
+        assert geometry_np.inside_box(points, box, CONFIG.box_margin_m + 1e-4).all()
     assert json.loads((root / "dataset.json").read_text())["source"] == "synthetic"
     assert info["counts"]["train"]["examples"] == len(examples["train"])
 
@@ -112,8 +112,8 @@ def test_keypoints_project_onto_the_body_and_points_onto_the_crop(dataset):
         # Points in the box proper and off the ground (the enlarged box also holds ground).
         points = example["lidar/points"].astype(np.float64)
         box = example["box/3d"]
-        local = lidar.box_frame(points, box)
-        points = points[lidar.inside_box(points, box) & (local[:, 2] > 0.1 - box[5] / 2)]
+        local = geometry_np.vehicle_to_box(points, box)
+        points = points[geometry_np.inside_box(points, box) & (local[:, 2] > 0.1 - box[5] / 2)]
         uv, _, valid = project(points, calibration, metadata)
         size = np.array([example["camera/width"], example["camera/height"]])
         uv = uv[valid]
@@ -175,19 +175,19 @@ def test_left_and_right_in_the_dataset(dataset):
     _, _, examples = dataset
     checked = 0
     names = keypoints.CAMERA_NAMES
-    l, r = names.index("left_shoulder"), names.index("right_shoulder")
+    left, right = names.index("left_shoulder"), names.index("right_shoulder")
     for example in _all(examples):
-        if not (example["keypoints/2d_visibility"][[l, r]] > 0).all():
+        if not (example["keypoints/2d_visibility"][[left, right]] > 0).all():
             continue
         box = example["box/3d"]
         to_camera = example["camera/extrinsic"].reshape(4, 4)[:2, 3] - box[:2]
         facing = np.array([np.cos(box[6]), np.sin(box[6])]) @ to_camera / np.linalg.norm(to_camera)
         uv = example["keypoints/2d"].reshape(14, 2)
         if facing < -0.7:  # seen from behind
-            assert uv[l, 0] < uv[r, 0]
+            assert uv[left, 0] < uv[right, 0]
             checked += 1
         elif facing > 0.7:  # seen from the front
-            assert uv[l, 0] > uv[r, 0]
+            assert uv[left, 0] > uv[right, 0]
             checked += 1
     assert checked >= 3
 

@@ -14,7 +14,7 @@ import numpy as np
 import tensorflow as tf
 from matplotlib.figure import Figure
 
-from hum3dil_tf import camera, keypoints
+from hum3dil_tf import camera, geometry_np, keypoints
 from hum3dil_tf.data import schema
 
 PANEL_IN = 1.9
@@ -60,12 +60,6 @@ def _to_crop(uv_px, crop_box, image_size):
     return (uv_px - crop_box[:2]) * scale
 
 
-def _box_frame(points, box_3d):
-    c, s = np.cos(box_3d[6]), np.sin(box_3d[6])
-    rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return (points - box_3d[:3]) @ rotation
-
-
 def _draw_skeleton_2d(axes, uv, visibility):
     for a, b in keypoints.SKELETON_EDGES:
         if visibility[a] and visibility[b]:
@@ -78,18 +72,18 @@ def _draw_skeleton_2d(axes, uv, visibility):
 
 def _draw_3d(axes, example, calibration):
     box = example["box/3d"]
-    points = _box_frame(example["lidar/points"], box)
+    points = geometry_np.vehicle_to_box(example["lidar/points"], box)
     axes.scatter(points[:, 0], points[:, 1], points[:, 2], s=1, c=points[:, 2], cmap="viridis")
     visibility = example["keypoints/3d_visibility"]
     if visibility.any():
-        joints = _box_frame(example["keypoints/3d"].reshape(14, 3), box)
+        joints = geometry_np.vehicle_to_box(example["keypoints/3d"].reshape(keypoints.NUM_JOINTS, 3), box)
         for a, b in keypoints.SKELETON_EDGES:
             if visibility[a] and visibility[b]:
                 axes.plot(*joints[[a, b]].T, color="black", linewidth=1.2)
         colours = _joint_colours(keypoints.LASER_NAMES)
         labelled = visibility > 0
         axes.scatter(*joints[labelled].T, s=8, c=np.array(colours)[labelled])
-    camera_box = _box_frame(calibration["extrinsic"][None, :3, 3], box)[0]
+    camera_box = geometry_np.vehicle_to_box(calibration["extrinsic"][None, :3, 3], box)[0]
     axes.view_init(elev=10, azim=np.degrees(np.arctan2(camera_box[1], camera_box[0])))
     half = max(box[3:6]) / 2
     axes.set(xlim=(-half, half), ylim=(-half, half), zlim=(-half, half))

@@ -11,3 +11,7 @@ from hum3dil_tf.layers.random_fourier_features import RandomFourierFeatures
 from hum3dil_tf.layers.transformer_encoder import TransformerEncoder
 from hum3dil_tf.layers.transformer_encoder_layer import TransformerEncoderLayer
 from hum3dil_tf.layers.unet import UNet
+
+__all__ = ["CameraProjection", "DepthMap", "JointHead", "PixelSampling", "PointNet2Encoder",
+           "PointNetEncoder", "PointTokens", "RandomFourierFeatures", "TransformerEncoder",
+           "TransformerEncoderLayer", "UNet"]

@@ -38,8 +38,9 @@ import os
 import numpy as np
 import tensorflow as tf
 
-from hum3dil_tf import rig
+from hum3dil_tf import geometry_np, rig
 from hum3dil_tf.data import schema
+from hum3dil_tf.keypoints import NUM_JOINTS
 
 INPUT_SPECS = {
     "image": tf.TensorSpec([None, None, None, 3], tf.uint8, name="image"),
@@ -61,9 +62,9 @@ INPUT_SPECS = {
     "box_3d": tf.TensorSpec([None, 7], tf.float32, name="box_3d"),
 }
 OUTPUT_SPECS = {
-    "keypoints_3d": tf.TensorSpec([None, 14, 3], tf.float32, name="keypoints_3d"),
-    "keypoints_2d": tf.TensorSpec([None, 14, 2], tf.float32, name="keypoints_2d"),
-    "keypoints_2d_valid": tf.TensorSpec([None, 14], tf.bool, name="keypoints_2d_valid"),
+    "keypoints_3d": tf.TensorSpec([None, NUM_JOINTS, 3], tf.float32, name="keypoints_3d"),
+    "keypoints_2d": tf.TensorSpec([None, NUM_JOINTS, 2], tf.float32, name="keypoints_2d"),
+    "keypoints_2d_valid": tf.TensorSpec([None, NUM_JOINTS], tf.bool, name="keypoints_2d_valid"),
 }
 OUTPUT_NAMES = tuple(OUTPUT_SPECS)
 SIGNATURE_NAME = "serving_default"
@@ -133,7 +134,6 @@ def stack_rows(rows):
 
 
 BOX_SIZE_M = (0.6, 0.7, 1.8)  # length, width, height of the pedestrian box in rig_rows
-_UNIT_CORNERS = np.stack(np.meshgrid(*[[-0.5, 0.5]] * 3), -1).reshape(-1, 3)
 
 
 def rig_rows(count, num_points, image_size_px=(96, 48), camera="FRONT", seed=0):
@@ -151,11 +151,10 @@ def rig_rows(count, num_points, image_size_px=(96, 48), camera="FRONT", seed=0):
     rows = []
     for _ in range(count):
         centre = np.array([camera_to_vehicle[0, 3] + rng.uniform(8, 20), rng.uniform(-2, 2), 0.9])
-        heading = rng.uniform(-np.pi, np.pi)
-        cos, sin = np.cos(heading), np.sin(heading)
-        box_to_vehicle = np.array([[cos, -sin, 0], [sin, cos, 0], [0, 0, 1]])
-        points = rng.uniform(-0.5, 0.5, (num_points, 3)) * size_m @ box_to_vehicle.T + centre
-        corners = _UNIT_CORNERS * size_m @ box_to_vehicle.T + centre
+        box_3d = np.array([*centre, *size_m, rng.uniform(-np.pi, np.pi)])
+        points = geometry_np.box_to_vehicle(
+            rng.uniform(-0.5, 0.5, (num_points, 3)) * size_m, box_3d)
+        corners = geometry_np.box_corners(box_3d)
         corners_camera = (corners - camera_to_vehicle[:3, 3]) @ camera_to_vehicle[:3, :3]
         u_px = c_u - f_u * corners_camera[:, 1] / corners_camera[:, 0]
         v_px = c_v - f_v * corners_camera[:, 2] / corners_camera[:, 0]
@@ -176,7 +175,7 @@ def rig_rows(count, num_points, image_size_px=(96, 48), camera="FRONT", seed=0):
             "camera_trigger_time": metadata["camera_trigger_time"],
             "camera_readout_done_time": metadata["camera_readout_done_time"],
             "frame_pose": wod_rig["frame_pose"],
-            "box_3d": np.array([*centre, *size_m, heading], np.float32),
+            "box_3d": box_3d.astype(np.float32),
         })
     return rows
 

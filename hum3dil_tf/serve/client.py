@@ -21,8 +21,7 @@ import urllib.request
 import numpy as np
 
 from hum3dil_tf import keypoints, metrics, serve
-
-CM_PER_M = 100.0
+from hum3dil_tf.keypoints import NUM_JOINTS
 
 
 def build_request(rows):
@@ -76,17 +75,18 @@ def mpjpe(examples, predictions):
     """{mpjpe_3d_cm, num_joints_3d, mpjpe_2d_px, num_joints_2d} of predictions
     ({output name: [N, ...]}) against the labels of the parsed examples; 2D compares the 13
     joints both orders share (keypoints.SHARED_2D_3D). None where nothing is labelled."""
-    def labels(name, shape):
-        return np.stack([np.reshape(example[name], shape) for example in examples])
+    def labels(name, *shape):
+        return np.stack([np.reshape(example[name], (NUM_JOINTS, *shape))
+                         for example in examples])
 
     shared = list(keypoints.SHARED_2D_3D)
     error_3d_m, count_3d = metrics.mpjpe(
-        predictions["keypoints_3d"], labels("keypoints/3d", (14, 3)),
-        labels("keypoints/3d_visibility", (14,)))
+        predictions["keypoints_3d"], labels("keypoints/3d", 3),
+        labels("keypoints/3d_visibility"))
     error_2d_px, count_2d = metrics.mpjpe(
-        predictions["keypoints_2d"][:, shared], labels("keypoints/2d", (14, 2))[:, shared],
-        labels("keypoints/2d_visibility", (14,))[:, shared])
-    return {"mpjpe_3d_cm": None if error_3d_m is None else CM_PER_M * error_3d_m,
+        predictions["keypoints_2d"][:, shared], labels("keypoints/2d", 2)[:, shared],
+        labels("keypoints/2d_visibility")[:, shared])
+    return {"mpjpe_3d_cm": None if error_3d_m is None else metrics.CM_PER_M * error_3d_m,
             "num_joints_3d": count_3d, "mpjpe_2d_px": error_2d_px, "num_joints_2d": count_2d}
 
 

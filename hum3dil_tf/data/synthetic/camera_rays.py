@@ -13,6 +13,9 @@ ray from a pixel needs no solve, because the pixel fixes t_h.
 
 import numpy as np
 
+from hum3dil_tf.camera import (BOTTOM_TO_TOP, GLOBAL_SHUTTER, LEFT_TO_RIGHT, RIGHT_TO_LEFT,
+                               TOP_TO_BOTTOM)
+
 _MAX_UNDISTORT_ITERATIONS = 20
 _UNDISTORT_TOLERANCE = 1e-10
 
@@ -45,11 +48,13 @@ def exposure_offset_s(u_n, v_n, calibration, image_metadata):
     readout * (its line / extent).
     """
     direction = int(calibration["rolling_shutter_direction"])
-    if direction not in (1, 2, 3, 4, 5):
+    if direction not in (TOP_TO_BOTTOM, LEFT_TO_RIGHT, BOTTOM_TO_TOP, RIGHT_TO_LEFT,
+                         GLOBAL_SHUTTER):
         raise ValueError(f"rolling_shutter_direction: expected 1..5, got {direction}")
-    if direction == 5:
+    if direction == GLOBAL_SHUTTER:
         return np.zeros(np.shape(u_n))
-    horizontal, reverse = direction in (2, 4), direction in (3, 4)
+    horizontal = direction in (LEFT_TO_RIGHT, RIGHT_TO_LEFT)
+    reverse = direction in (BOTTOM_TO_TOP, RIGHT_TO_LEFT)
     intrinsic = np.asarray(calibration["intrinsic"], np.float64)
     width, height = float(calibration["width"]), float(calibration["height"])
     shutter = image_metadata["shutter"]

@@ -19,7 +19,7 @@ import numpy as np
 import tensorflow as tf
 import tqdm
 
-from hum3dil_tf import camera, keypoints, rig as rig_lib
+from hum3dil_tf import camera, geometry_np, keypoints, rig as rig_lib
 from hum3dil_tf.data import schema
 from hum3dil_tf.data.synthetic import body, ego, labels, lidar, raycast, render, scene
 
@@ -156,8 +156,7 @@ def _sample_position(rng, rig, camera_name, config):
 def _box_3d(posed, heading, position):
     lo, hi = posed.extent()
     size = hi - lo + 2 * _BOX_PADDING_M
-    c, s = np.cos(heading), np.sin(heading)
-    centre = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ ((lo + hi) / 2) + position
+    centre = geometry_np.rotation_z(heading) @ ((lo + hi) / 2) + position
     return np.array([*centre, size[0], size[1], size[2], heading])
 
 
@@ -193,7 +192,7 @@ def _place(rng, rig, camera_name, posed, calib, meta, config):
         # Tall enough, and at least 40% of it inside the image.
         if (box_2d[3] - box_2d[1] >= _MIN_BOX_HEIGHT_PX and np.prod(
                 np.maximum(box_2d[2:] - box_2d[:2], 0)) >= 0.4 * np.prod(full[2:] - full[:2])):
-            return person, heading, position, box_2d, uv[-14:], depth[-14:], valid[-14:]
+            return person, heading, position, box_2d, uv[-keypoints.NUM_JOINTS:], depth[-keypoints.NUM_JOINTS:], valid[-keypoints.NUM_JOINTS:]
     raise RuntimeError(f"no placement in view of {camera_name} after {_PLACEMENT_TRIES} tries; "
                        f"check the distance settings of {config}")
 
@@ -265,7 +264,7 @@ def make_example(spec, seed, config, rig=None):
     jpeg = render.encode_jpeg(image, rng.integers(75, 96))
 
     meta_global = ego.to_global(meta, ego.sample_global_offset(rng))
-    zeros = np.zeros(14, np.int64)
+    zeros = np.zeros(keypoints.NUM_JOINTS, np.int64)
     return {
         "id": f"synthetic-{seed}/{spec.index:08d}/0/{camera_name}",
         "subject_id": f"synthetic-{seed}/subject-{spec.subject:06d}",

@@ -11,6 +11,7 @@ instantaneous at the frame time, so points are in the frame's vehicle frame.
 
 import numpy as np
 
+from hum3dil_tf import geometry_np
 from hum3dil_tf.data.synthetic import raycast
 
 # name -> (azimuth steps a revolution, rows when the rig gives no beam list, max range m,
@@ -18,28 +19,6 @@ from hum3dil_tf.data.synthetic import raycast
 LASERS = {"TOP": (2650, 64, 75.0, np.pi), "FRONT": (600, 200, 20.0, np.pi / 2),
           "REAR": (600, 200, 20.0, np.pi / 2), "SIDE_LEFT": (600, 200, 20.0, np.pi / 2),
           "SIDE_RIGHT": (600, 200, 20.0, np.pi / 2)}
-
-
-def box_frame(points, box_3d):
-    """Points [n, 3] (vehicle frame) -> the frame of box_3d [7] (centre, rotated by -heading)."""
-    c, s = np.cos(box_3d[6]), np.sin(box_3d[6])
-    rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return (points - box_3d[:3]) @ rotation
-
-
-def inside_box(points, box_3d, margin_m=0.0):
-    """Boolean [n]: points [n, 3] inside box_3d [7] grown by margin_m on every side."""
-    local = np.abs(box_frame(points, box_3d))
-    return np.all(local <= np.asarray(box_3d[3:6]) / 2 + margin_m, axis=-1)
-
-
-def box_corners(box_3d, margin_m=0.0):
-    """[8, 3] corners of box_3d grown by margin_m (vehicle frame)."""
-    half = np.asarray(box_3d[3:6]) / 2 + margin_m
-    signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
-    c, s = np.cos(box_3d[6]), np.sin(box_3d[6])
-    rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return (signs * half) @ rotation.T + box_3d[:3]
 
 
 def _wrap(angle):
@@ -60,7 +39,7 @@ def _laser_rays(laser, name, box_3d, margin_m):
     the enlarged box, or None."""
     steps, rows, max_range_m, half_window = LASERS[name]
     rotation, origin = laser["extrinsic"][:3, :3], laser["extrinsic"][:3, 3]
-    corners = (box_corners(box_3d, margin_m) - origin) @ rotation
+    corners = (geometry_np.box_corners(box_3d, margin_m) - origin) @ rotation
     centre = (np.asarray(box_3d[:3]) - origin) @ rotation
     if np.hypot(*centre[:2]) > max_range_m + np.linalg.norm(box_3d[3:5]):
         return None
@@ -120,4 +99,4 @@ def scan(solids, lasers, box_3d, rng, margin_m, range_noise_m=0.02, dropout=0.03
         noisy = t + rng.normal(0, range_noise_m, len(t))
         points.append((origin + noisy[:, None] * unit)[keep])
     points = np.concatenate(points)
-    return points[inside_box(points, box_3d, margin_m)]
+    return points[geometry_np.inside_box(points, box_3d, margin_m)]

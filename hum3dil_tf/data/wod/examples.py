@@ -22,7 +22,7 @@ from typing import Callable, Dict, Iterator, List, NamedTuple, Optional
 import numpy as np
 from PIL import Image
 
-from hum3dil_tf import keypoints
+from hum3dil_tf import geometry_np, keypoints
 from hum3dil_tf.data import schema
 
 PEDESTRIAN = 2  # WOD Label.Type / BoxType
@@ -164,14 +164,7 @@ def crop_box(box_2d, width, height, margin):
 def points_in_box(points, box_3d, margin_m):
     """The points [M, 3] of points [N, 3] inside box_3d [7] enlarged by margin_m on each side."""
     points = np.asarray(points, np.float64).reshape(-1, 3)
-    cx, cy, cz, length, width, height, heading = np.asarray(box_3d, np.float64)
-    offset = points - [cx, cy, cz]
-    cos, sin = np.cos(heading), np.sin(heading)
-    along = cos * offset[:, 0] + sin * offset[:, 1]
-    across = -sin * offset[:, 0] + cos * offset[:, 1]
-    inside = ((np.abs(along) <= length / 2 + margin_m) & (np.abs(across) <= width / 2 + margin_m)
-              & (np.abs(offset[:, 2]) <= height / 2 + margin_m))
-    return points[inside]
+    return points[geometry_np.inside_box(points, np.asarray(box_3d, np.float64), margin_m)]
 
 
 def assign_split(wod_split, subject_id, seed):
