@@ -1,4 +1,4 @@
-"""Waymo's camera model in TensorFlow (DESIGN.md §5): lens distortion and rolling shutter.
+"""Waymo's camera model in TensorFlow (docs/conventions.md): lens distortion and rolling shutter.
 
 Differentiable and batched. Frames are WOD's: vehicle and camera x forward, y left, z up;
 image u right, v down, full-image pixels from the top-left corner. The lens, the validity rule

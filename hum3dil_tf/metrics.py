@@ -99,7 +99,7 @@ def object_scale(box_size):
 
 
 def box_3d_size_m(box_3d):
-    """Sizes [N, 3] (length, width, height, m) of 3D boxes [N, 7] (DESIGN.md §3)."""
+    """Sizes [N, 3] (length, width, height, m) of 3D boxes [N, 7]."""
     box_3d = np.asarray(box_3d, np.float64)
     if box_3d.ndim != 2 or box_3d.shape[-1] != 7:
         raise ValueError(f"box_3d: expected shape [N, 7], got {list(box_3d.shape)}")

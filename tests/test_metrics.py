@@ -1,4 +1,4 @@
-"""Metrics on hand-computed cases (Waymo's definitions, DESIGN.md §7)."""
+"""Metrics on hand-computed cases (Waymo's definitions, docs/conventions.md)."""
 
 import json
 import math

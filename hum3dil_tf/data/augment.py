@@ -4,7 +4,7 @@ Horizontal flip with a consistent camera (`flip_example`): the scene is mirrored
 camera's x-z plane, i.e. camera-frame y -> -y. With E the extrinsic (camera -> vehicle) and
 S = diag(1, -1, 1, 1), a vehicle-frame point p goes to M p, M = E S E⁻¹, so the camera sees
 (x, -y, z) and the normalized u = -y/x flips sign while v and r² stay. In Waymo's lens model
-(DESIGN.md §5) u_px = f_u (u d + 2 p1 u v + p2 (r² + 2u²)) + c_u and
+(docs/conventions.md) u_px = f_u (u d + 2 p1 u v + p2 (r² + 2u²)) + c_u and
 v_px = f_v (v d + p1 (r² + 2v²) + 2 p2 u v) + c_v; keeping the extrinsic and setting
 c_u -> width - c_u and p2 -> -p2 then gives u_px -> width - u_px and v_px unchanged exactly,
 with the image origin at its top-left corner. So: the crop is flipped, its box becomes

@@ -1,4 +1,4 @@
-"""The example schema (DESIGN.md §4): the one place that writes and parses it.
+"""The example schema (docs/CONTRACTS.md): the one place that writes and parses it.
 
 One `tf.train.Example` is one pedestrian seen by one camera. Writers (the synthetic generator,
 the WOD converters) call `encode_example` with plain NumPy values; readers call `parse_example`.
@@ -18,7 +18,7 @@ import os
 import numpy as np
 import tensorflow as tf
 
-# name -> (dtype, fixed length or None for variable length, multiple for variable length)
+# name -> (dtype, fixed length; None: variable length, N*3 values for lidar/points)
 FLOAT, INT, BYTES = "float", "int64", "bytes"
 FEATURES = {
     "id": (BYTES, 1),

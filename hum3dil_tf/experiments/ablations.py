@@ -2,7 +2,7 @@
 
 Every variant starts from the same ModelConfig and TrainConfig (steps, batch, learning rate,
 seed, 3D fraction) and changes only what its row of Table 3 names. The paper's numbers are
-WOD validation MPJPE (DESIGN.md §1); ours are on the val and test splits of our data.
+WOD validation MPJPE (docs/conventions.md); ours are on the val and test splits of our data.
 """
 
 import dataclasses

@@ -18,8 +18,8 @@ def squared_distances(a_xyz, b_xyz):
     """[B, S, N] squared distances between a_xyz [B, S, 3] and b_xyz [B, N, 3].
 
     Summed one coordinate at a time, (dx^2 + dy^2) + dz^2: the same values as reducing a
-    [B, S, N, 3] difference over its last axis, without making that tensor (about twice as
-    fast on a CPU). Not |a|^2 + |b|^2 - 2ab, which is faster still but rounds differently
+    [B, S, N, 3] difference over its last axis, without making that tensor. Not
+    |a|^2 + |b|^2 - 2ab, which is cheaper still but rounds differently
     near the ball's boundary.
     """
     terms = [tf.square(a_xyz[:, :, None, i] - b_xyz[:, None, :, i]) for i in range(3)]

@@ -63,7 +63,7 @@ class TransformerEncoder(keras.layers.Layer):
         for layer in self.encoder_layers[:-1]:
             x = layer(x, attention_bias, training=training)
         # Only the joint tokens' outputs are used: the last layer updates those alone (the
-        # same values; the paper preset does 2.4 of its 14.1 GFLOP fewer at 1,024 points).
+        # same values, fewer operations: docs/benchmarks.md).
         x = self.encoder_layers[-1](x, attention_bias, query_length=self.num_joints,
                                     training=training)
         # ensure_shape: slicing a sequence of unknown length leaves the joint axis unknown.

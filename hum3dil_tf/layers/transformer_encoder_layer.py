@@ -27,16 +27,16 @@ class TransformerEncoderLayer(keras.layers.Layer):
     The attention runs as keras.ops.dot_product_attention on the projections of a Keras
     MultiHeadAttention (its weights and their layout are Keras'). Keras' own call accepts only
     a boolean mask, which it applies with a `where` over all B x heads x T x T logits after
-    materialising the mask at that size; an additive [B, 1, 1, T] bias is ~15% faster in one
-    layer at T = 1,038 (XLA, batch 4) and lets ONNX Runtime run an Add, not a Where, over the
-    logits (docs/benchmarks.md). Dropout applies to each sub-block's output; the attention
+    materialising the mask at that size; an additive [B, 1, 1, T] bias avoids that and lets
+    ONNX Runtime run an Add, not a Where, over the logits (timings: docs/benchmarks.md,
+    "Additive key-padding bias"). Dropout applies to each sub-block's output; the attention
     weights are not dropped.
 
     Args:
         embed_dim: token width.
         num_heads: attention heads (embed_dim must be divisible by it).
         mlp_dim: hidden width of the MLP.
-        dropout: dropout rate on attention weights and after each sub-block.
+        dropout: dropout rate on each sub-block's output (not on the attention weights).
     """
 
     def __init__(self, embed_dim, num_heads, mlp_dim, dropout=0.0, **kwargs):

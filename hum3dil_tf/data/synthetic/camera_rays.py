@@ -1,12 +1,13 @@
 """Rays through image pixels of a Waymo camera: the inverse of `hum3dil_tf.camera.project_points`.
 
-Waymo's model (DESIGN.md §5; Waymo's camera_model.cc): a pixel is undistorted iteratively to a
-normalized direction (u_n, v_n); the camera frame direction is (1, -u_n, -v_n). With a rolling
-shutter the pixel is exposed at a time t_h after pose_timestamp set by its undistorted
-coordinate along the readout (`exposure_offset_s`), and the camera pose at t_h is extrapolated
-to first order from `pose` and `velocity`: rotation global -> camera (I - t_h [w_cam]x) R_cam0,
-position c0 + t_h v_cam, with w_cam the angular velocity (vehicle frame, as Waymo) turned into
-the camera frame and v_cam the vehicle velocity plus the lever arm w x (camera - vehicle origin).
+Waymo's model (docs/conventions.md; Waymo's camera_model.cc): a pixel is undistorted
+iteratively to a normalized direction (u_n, v_n); the camera frame direction is
+(1, -u_n, -v_n). With a rolling shutter the pixel is exposed at a time t_h after
+pose_timestamp set by its undistorted coordinate along the readout (`exposure_offset_s`), and
+the camera pose at t_h is extrapolated to first order from `pose` and `velocity`: rotation
+global -> camera (I - t_h [w_cam]x) R_cam0, position c0 + t_h v_cam, with w_cam the angular
+velocity (vehicle frame, as Waymo) turned into the camera frame and v_cam the vehicle velocity
+plus the lever arm w x (camera - vehicle origin).
 Projecting a point solves for the t_h at which it lands on the line exposed at t_h; casting a
 ray from a pixel needs no solve, because the pixel fixes t_h.
 """

@@ -10,7 +10,7 @@ import dataclasses
 
 import numpy as np
 
-# WHKP's training split (DESIGN.md §1): 149,683 samples, 144,866 with 2D, 9,472 with 3D,
+# WHKP's training split (docs/conventions.md): 149,683 samples, 144,866 with 2D, 9,472 with 3D,
 # 4,655 with both.
 WHKP_TRAIN_MIX = {"2d": 144_866 - 4_655, "3d": 9_472 - 4_655, "both": 4_655}
 BOTH_MIX = {"2d": 0, "3d": 0, "both": 1}
