@@ -1,63 +1,88 @@
-"""Evaluate HUM3DIL: `python eval.py --split test` (default: the newest run's best model)."""
+"""Evaluate HUM3DIL: `python eval.py --split test` (default: the newest run's best model).
+
+A bad flag, or data, a run or a model file that cannot be used, ends it with one line and
+status 2.
+"""
 
 import argparse
-import os
-import sys
 
-from hum3dil_tf import evaluation, training
-from hum3dil_tf.config import get_preset
+from hum3dil_tf import cli, evaluation, training
+from hum3dil_tf.config import PRESETS, get_preset
+from hum3dil_tf.data import pipeline, schema
+from hum3dil_tf.run import Run, RunError, load_model
+
+BASELINE_PRESET = "small"
+USER_ERRORS = (FileNotFoundError, schema.DatasetError, RunError, evaluation.EvaluationError)
 
 
-def parse_args(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--split", default="test", choices=("train", "val", "test"))
+def make_parser():
+    parser = argparse.ArgumentParser(prog="eval.py", description=__doc__)
+    parser.add_argument("--split", default="test", choices=schema.SPLITS)
     source = parser.add_mutually_exclusive_group()
-    source.add_argument("--checkpoint", help="a .keras model file")
-    source.add_argument("--run", help="a run folder (uses RUN/best.keras)")
-    parser.add_argument("--data", help="dataset folder (default: the run's, else "
-                                       f"{training.DEFAULT_DATA_DIR})")
+    source.add_argument("--checkpoint", type=cli.existing_file, help="a .keras model file")
+    source.add_argument("--run", type=cli.existing_folder,
+                        help="a run folder (uses RUN/best.keras)")
+    parser.add_argument("--data", type=cli.existing_folder,
+                        help=f"dataset folder (default: the run's, else "
+                             f"{training.DEFAULT_DATA_DIR})")
     parser.add_argument("--baseline", action="store_true",
                         help="evaluate the mean training pose placed in each box instead")
-    parser.add_argument("--preset", default="small", help="with --baseline: the crop size used "
-                        "to decode (it does not change the result)")
-    parser.add_argument("--batch-size", type=int, default=32)
-    parser.add_argument("--out", help="folder for report.md and its figures")
-    parser.add_argument("--json", help="write the metrics as one JSON object here")
-    parser.add_argument("--predictions", help="write per-example predictions (.npz) here")
-    return parser.parse_args(argv)
+    parser.add_argument("--preset", choices=sorted(PRESETS),
+                        help=f"with --baseline: the crop size used to decode (default "
+                             f"{BASELINE_PRESET}; it does not change the result)")
+    parser.add_argument("--batch-size", type=cli.positive_int, default=32)
+    parser.add_argument("--strict", action="store_true",
+                        help="stop when a record of the split is damaged or missing")
+    parser.add_argument("--out", type=cli.folder_to_write,
+                        help="folder for report.md and its figures")
+    parser.add_argument("--json", type=cli.file_to_write(),
+                        help="write the metrics as one JSON object here")
+    parser.add_argument("--predictions", type=cli.file_to_write(".npz"),
+                        help="write per-example predictions (.npz) here")
+    return parser
+
+
+def parse_args(parser, argv=None):
+    args = parser.parse_args(argv)
+    if args.baseline and (args.checkpoint or args.run):
+        parser.error("argument --baseline: not allowed with --checkpoint or --run")
+    if args.preset and not args.baseline:
+        parser.error("argument --preset: only with --baseline (a model has its own config)")
+    return args
 
 
 def main(argv=None):
-    args = parse_args(argv)
-    if args.baseline:
-        return _baseline(args)
+    parser = make_parser()
+    args = parse_args(parser, argv)
     try:
-        run = args.run or (None if args.checkpoint else training.newest_run())
-        checkpoint = args.checkpoint or os.path.join(run, "best.keras")
-        data_dir = args.data or (run and evaluation.dataset_of_run(run)) \
-            or training.DEFAULT_DATA_DIR
-        evaluation.check_dataset(data_dir)
-        model = evaluation.load_checkpoint(checkpoint)
-        predictions = evaluation.predict_split(model, data_dir, args.split, args.batch_size)
-    except (evaluation.EvaluationError, FileNotFoundError) as error:
-        sys.exit(f"eval.py: {error}")
-    _report(args, predictions, f"{checkpoint} on {data_dir}/{args.split}")
+        if args.baseline:
+            data_dir = args.data or training.DEFAULT_DATA_DIR
+            splits = dict.fromkeys([args.split, "train"])  # the mean pose is the train split's
+            records = pipeline.count_splits(data_dir, splits, args.strict)[args.split]
+            predictions = evaluation.mean_pose_baseline(
+                data_dir, args.split, get_preset(args.preset or BASELINE_PRESET),
+                args.batch_size)
+            title = f"mean-pose baseline on {data_dir}/{args.split}"
+        else:
+            if args.checkpoint:
+                run, checkpoint = None, args.checkpoint
+            else:
+                run = Run(args.run) if args.run else Run.newest()
+                checkpoint = run.best_path
+            data_dir = args.data or (run.data_dir() if run else training.DEFAULT_DATA_DIR)
+            records = pipeline.count_splits(data_dir, [args.split], args.strict)[args.split]
+            predictions = evaluation.predict_split(load_model(checkpoint), data_dir,
+                                                   args.split, args.batch_size)
+            title = f"{checkpoint} on {data_dir}/{args.split}"
+    except USER_ERRORS as error:
+        cli.exit_with_error(parser, error)
+    _report(args, predictions, title, records, gallery=not args.baseline)
 
 
-def _baseline(args):
-    data_dir = args.data or training.DEFAULT_DATA_DIR
-    try:
-        evaluation.check_dataset(data_dir)
-        predictions = evaluation.mean_pose_baseline(data_dir, args.split,
-                                                    get_preset(args.preset), args.batch_size)
-    except evaluation.EvaluationError as error:
-        sys.exit(f"eval.py: {error}")
-    _report(args, predictions, f"mean-pose baseline on {data_dir}/{args.split}", gallery=False)
-
-
-def _report(args, predictions, title, gallery=True):
-    summary = evaluation.summarize(predictions)
+def _report(args, predictions, title, records, gallery=True):
+    summary = dict(evaluation.summarize(predictions), records=records.as_dict())
     print(title)
+    print(records.summary())
     print(evaluation.format_table(summary))
     if args.json:
         evaluation.write_json(args.json, summary)

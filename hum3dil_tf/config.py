@@ -75,25 +75,51 @@ class ModelConfig:
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """Optimisation. lr_decay_rate is applied once per epoch (exponential decay, staircase)."""
+    """Optimisation. lr_decay_rate is applied once per epoch (exponential decay, staircase).
 
-    lambda_2d: float = 0.01
+    Raises ValueError naming the field for a value out of range (NaN and infinity included).
+    """
+
+    lambda_2d: float = 0.01  # weight of L2D (px) against L3D (m), >= 0
     batch_size: int = 16
     frac_3d: float = 0.25
     epochs: int = 50
-    steps_per_epoch: int = 0  # 0: one pass over the 2D-only stream per epoch
+    steps_per_epoch: int = 0  # 0: one pass over the train split per epoch
     learning_rate: float = 1e-4
     lr_decay_rate: float = 0.99
-    seed: int = 0
-    augment: bool = True
+    seed: int = 0  # < 2**32 (NumPy's seed range)
+    augment: bool = False  # not in the paper; --augment turns it on
 
     def __post_init__(self):
-        if not 0.0 <= self.frac_3d <= 1.0:
-            raise ValueError(f"frac_3d: expected a fraction in [0, 1], got {self.frac_3d}")
-        if self.batch_size < 1:
-            raise ValueError(f"batch_size: expected >= 1, got {self.batch_size}")
+        for field in ("batch_size", "epochs", "steps_per_epoch", "seed"):
+            value = getattr(self, field)
+            if not isinstance(value, int) or isinstance(value, bool):
+                raise ValueError(f"{field}: expected an integer, got {value!r}")
+        # Written so that NaN fails every check (its comparisons are all False).
+        checks = (
+            ("lambda_2d", 0 <= self.lambda_2d < float("inf"), "a finite number >= 0"),
+            ("batch_size", self.batch_size >= 1, "an integer >= 1"),
+            ("frac_3d", 0 <= self.frac_3d <= 1, "a fraction in [0, 1]"),
+            ("epochs", self.epochs >= 1, "an integer >= 1"),
+            ("steps_per_epoch", self.steps_per_epoch >= 0,
+             "an integer >= 0 (0: one pass over the train split)"),
+            ("learning_rate", 0 < self.learning_rate < float("inf"), "a finite number > 0"),
+            ("lr_decay_rate", 0 < self.lr_decay_rate <= 1, "a factor in (0, 1]"),
+            ("seed", 0 <= self.seed < 2**32, "an integer in [0, 2**32)"),
+        )
+        for field, ok, expected in checks:
+            if not ok:
+                raise ValueError(f"{field}: expected {expected}, got {getattr(self, field)}")
 
 
+# "paper": the paper's network (U-Net 2,095,392 parameters, Transformer 3,231,232 against the
+# paper's 3,229,696, head 771); PointNet and PointNet++ are Qi et al.'s classification networks
+# (1.19x and 1.39x the Transformer's parameters).
+# "small", for CPU runs: the same topology scaled down. The U-Net has half the paper's widths
+# (the same multiply-adds per example as the plain U-Net the preset had before, 49 MFLOP at
+# 64 x 32 px). The PointNets are Qi's per-point widths halved, ending at 64 wide so that the
+# Dense to 14 joint features of 64 stays small (0.96x and 1.47x the Transformer's parameters);
+# PointNet++ keeps Qi's centroid fractions of the points (1/2, then 1/8).
 # "small" uses fourier_sigma 1 instead of the paper's 10: on our synthetic data, with points in
 # metres, it reached a lower validation MPJPE within the same 450 CPU steps (13.7 vs 15.1 cm).
 PRESETS = {

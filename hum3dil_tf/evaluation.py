@@ -1,20 +1,20 @@
 """Evaluation of a trained HUM3DIL model on a split: predictions, Waymo's metrics, report.
 
-`predict_split` runs the model over one ordered pass of a split and returns per-example
-arrays (the keys of the --predictions .npz); `metrics.summarize` turns them into numbers;
-`write_report` draws the paper's analysis figures and a Markdown page.
+`predict_split` runs the model (hum3dil_tf.run.load_model) over one ordered pass of a split
+and returns per-example arrays (the keys of the --predictions .npz); `metrics.summarize` turns
+them into numbers; `write_report` draws the paper's analysis figures and a Markdown page.
+`pipeline.count_splits` says how many records of those dataset.json declares were read.
 """
 
 import json
 import os
 
-import keras
 import numpy as np
 import tensorflow as tf
 
 from hum3dil_tf import camera, geometry, metrics, plots
-from hum3dil_tf.data import pipeline, schema
-from hum3dil_tf.model import HUM3DIL, INPUT_KEYS
+from hum3dil_tf.data import pipeline
+from hum3dil_tf.model import INPUT_KEYS
 from hum3dil_tf.rig import load_rig
 
 CM_PER_M = 100.0
@@ -22,22 +22,7 @@ GALLERY_ROWS = 6
 
 
 class EvaluationError(Exception):
-    """A user-facing problem (missing checkpoint, empty split, config mismatch)."""
-
-
-def load_checkpoint(path):
-    """A HUM3DIL model from a .keras file; EvaluationError when it is missing or not ours."""
-    if not os.path.exists(path):
-        raise EvaluationError(f"checkpoint {path}: no such file")
-    try:
-        model = keras.saving.load_model(path, compile=False)
-    except Exception as error:  # Keras raises several types for a foreign or broken file
-        raise EvaluationError(f"checkpoint {path}: cannot be loaded as a HUM3DIL model "
-                              f"({type(error).__name__}: {error})") from error
-    if not isinstance(model, HUM3DIL):
-        raise EvaluationError(f"checkpoint {path}: holds a {type(model).__name__}, "
-                              "not a HUM3DIL model")
-    return model
+    """A user-facing problem (empty split, a joint never labelled for the baseline)."""
 
 
 def predict_split(model, data_dir, split, batch_size=32):
@@ -185,23 +170,6 @@ def _galleries(out_dir, p, error_cm, labelled):
 def write_json(path, summary):
     with open(path, "w") as f:
         json.dump(summary, f, indent=1)
-
-
-def dataset_of_run(run_dir):
-    """The data folder recorded in RUN/config.json, or None."""
-    path = os.path.join(run_dir, "config.json")
-    if not os.path.exists(path):
-        return None
-    with open(path) as f:
-        return json.load(f).get("data")
-
-
-def check_dataset(data_dir):
-    """EvaluationError unless data_dir holds a dataset."""
-    try:
-        schema.read_dataset_info(data_dir)
-    except FileNotFoundError as error:
-        raise EvaluationError(str(error)) from error
 
 
 def mean_pose_baseline(data_dir, split, config, batch_size=64):

@@ -34,7 +34,6 @@ import os
 import re
 import shutil
 import tempfile
-import zipfile
 
 import keras
 import numpy as np
@@ -43,7 +42,8 @@ import onnxruntime
 import tensorflow as tf
 import tf2onnx
 
-from hum3dil_tf import geometry, serve, training
+from hum3dil_tf import geometry, serve
+from hum3dil_tf import run as runs
 from hum3dil_tf.model import HUM3DIL  # noqa: F401  (registers the model for load_model)
 
 ONNX_OPSET = 18  # the first with ScatterND(reduction=min), the depth map's scatter
@@ -72,17 +72,10 @@ def load_model(checkpoint=None, run=None):
     naming the file when it cannot be loaded (not a .keras archive, unreadable, another model)."""
     if (checkpoint is None) == (run is None):
         raise ValueError("give exactly one of checkpoint (a .keras file) and run (a run folder)")
-    path = checkpoint if checkpoint is not None else os.path.join(run, "best.keras")
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"{path}: no such Keras model file")
     try:
-        with zipfile.ZipFile(path) as archive:
-            archive.getinfo("config.json")
-        return keras.saving.load_model(path, compile=False)
-    except Exception as error:  # whatever keeps the file from loading
-        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
-        raise ExportError(f"{path}: cannot load it as a .keras model saved by training "
-                          f"({reason})") from error
+        return runs.load_model(checkpoint if checkpoint is not None else runs.Run(run).best_path)
+    except runs.RunError as error:
+        raise ExportError(str(error)) from error
 
 
 def check_name(name):
@@ -386,7 +379,7 @@ def check_batches(config, data=None, num_examples=4):
 def export(checkpoint=None, run=None, export_root=DEFAULT_EXPORT_ROOT, name="hum3dil",
            version=None, force=False, onnx=False, data=None, num_examples=4):
     """Exports a trained model (load_model's checkpoint or run; with neither, the newest run
-    under runs/, hum3dil_tf.training.newest_run) as
+    under runs/, hum3dil_tf.run.Run.newest) as
     export_root/name/<version>/ and, with onnx, export_root/name/<version>.onnx checked
     against TensorFlow on check_batches (data defaults to the run's data folder).
     Returns a report dict. Raises ExportError for a bad name, version or checkpoint,
@@ -396,7 +389,7 @@ def export(checkpoint=None, run=None, export_root=DEFAULT_EXPORT_ROOT, name="hum
     check_name(name)
     check_version(version)
     if checkpoint is None and run is None:
-        run = training.newest_run()
+        run = runs.Run.newest().path
     model = load_model(checkpoint, run)
     model_dir = os.path.join(export_root, name)
     saved_model_dir = save_serving_model(model, model_dir, version, force)
@@ -404,7 +397,7 @@ def export(checkpoint=None, run=None, export_root=DEFAULT_EXPORT_ROOT, name="hum
     if not onnx:
         return report
     if data is None and run is not None:
-        data = training.read_run_config(run)[2]
+        data = runs.Run(run).data_dir()
     onnx_path = save_onnx(saved_model_dir, f"{saved_model_dir}.onnx")
     differences = onnx_differences(
         saved_model_dir, onnx_path, check_batches(model.config, data, num_examples))

@@ -1,38 +1,37 @@
-"""Training a HUM3DIL model into a run folder: optimiser, schedule, callbacks, resume.
+"""Training a HUM3DIL model into a run folder (hum3dil_tf.run.Run): checks, optimiser,
+schedule, callbacks, resume.
 
-Run folder layout (RUN = --out):
-  RUN/config.json                 model config, train config, data folder, strategy
-  RUN/checkpoints/epoch-NNN.keras full model with optimizer state after epoch NNN (1-based)
-  RUN/best.keras                  the model with the lowest validation MPJPE so far
-  RUN/history.csv                 one row per epoch: losses, val metrics, learning rate
-  RUN/logs/                       TensorBoard (train/ and validation/)
-  RUN/learning_curve.png          loss and validation MPJPE per epoch
+Before anything is written, `train` checks the data (dataset.json, one counting pass over the
+train and val splits, the label kinds frac_3d needs) and the run folder (a new one, or on
+resume the same settings as its config.json); then it writes config.json and trains.
+
+Each epoch ends with, in this order, its history.csv row, its checkpoint and, when validation
+MPJPE improved, best.keras (each file written atomically). The checkpoint is the commit
+point: `--resume` continues from the newest checkpoint that loads, keeps the history rows of
+the epochs before it (a row written after it is trained again) and sets best.keras from those
+rows, so a run killed at any point resumes to the same files as an uninterrupted run.
 
 Determinism: epoch e trains on batches drawn with the seed (seed, e) and `fit` runs one epoch
 at a time, so a run resumed from epoch-k.keras sees the same batches as an uninterrupted run
 and ends with the same weights.
 """
 
-import csv
-import dataclasses
-import glob
-import json
 import math
 import os
-import re
 import time
 
 import keras
+import numpy as np
 import tensorflow as tf
 
 from hum3dil_tf import plots
-from hum3dil_tf.config import ModelConfig, TrainConfig
-from hum3dil_tf.data import pipeline, schema, statistics
+from hum3dil_tf.data import pipeline, schema
 from hum3dil_tf.model import INPUT_KEYS, build_model
+from hum3dil_tf.run import DEFAULT_RUNS_DIR  # noqa: F401  (train.py, experiments)
+from hum3dil_tf.run import MONITOR, Run, atomic_write
 
-MONITOR = "val_mpjpe_3d_cm"
-_EPOCH_FILE = re.compile(r"epoch-(\d+)\.keras$")
 EPOCH_SEED_STRIDE = 1000003  # the data of epoch e is drawn with seed * stride + e
+COUNTED_SPLITS = ("train", "val")
 
 
 def make_optimizer(train_config, steps_per_epoch):
@@ -52,58 +51,48 @@ def make_strategy(name, devices=None):
     raise ValueError(f"strategy: expected 'default' or 'mirrored', got {name!r}")
 
 
-def last_checkpoint(run_dir):
-    """(epoch, path) of the newest RUN/checkpoints/epoch-NNN.keras, or (0, None)."""
-    found = []
-    for path in glob.glob(os.path.join(run_dir, "checkpoints", "epoch-*.keras")):
-        match = _EPOCH_FILE.search(path)
-        if match:
-            found.append((int(match.group(1)), path))
-    return max(found) if found else (0, None)
+class RunRecorder(keras.callbacks.Callback):
+    """Writes the end of each epoch into the run: the history.csv row, the checkpoint and,
+    when MONITOR improved, best.keras, in that order (module docstring).
 
+    Hand-written rather than Keras' ModelCheckpoint and CSVLogger: those write their files in
+    place (a kill mid-write leaves half a file under the final name; CSVLogger appends half a
+    row) and in callback order, so a kill between them loses a row.
 
-def read_history(run_dir):
-    """Rows of RUN/history.csv as dicts of floats (empty when absent)."""
-    path = os.path.join(run_dir, "history.csv")
-    if not os.path.exists(path):
-        return []
-    with open(path) as f:
-        return [{k: float(v) for k, v in row.items() if v != ""} for row in csv.DictReader(f)]
+    A row: epoch (0-based), learning_rate (the rate of the epoch's steps), the logs of fit
+    (losses, val_ metrics) and <split>_records_read / _declared of the data counts.
+    """
 
-
-def _write_run_config(run_dir, model_config, train_config, data_dir, strategy_name):
-    with open(os.path.join(run_dir, "config.json"), "w") as f:
-        json.dump({"model": dataclasses.asdict(model_config),
-                   "train": dataclasses.asdict(train_config),
-                   "data": os.path.abspath(data_dir), "strategy": strategy_name}, f, indent=1)
-
-
-def read_run_config(run_dir):
-    """(ModelConfig, TrainConfig, data folder) stored in RUN/config.json."""
-    path = os.path.join(run_dir, "config.json")
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"{path}: not a training run folder (no config.json)")
-    with open(path) as f:
-        stored = json.load(f)
-    model = dict(stored["model"], unet_filters=tuple(stored["model"]["unet_filters"]))
-    return ModelConfig(**model), TrainConfig(**stored["train"]), stored["data"]
-
-
-class _SkippedRecords(keras.callbacks.Callback):
-    """Prints at the end of each epoch which records failed to parse and were skipped."""
-
-    def __init__(self, bad_records):
+    def __init__(self, run, history, counts):
         super().__init__()
-        self.bad_records = bad_records
+        self.run, self.history = run, list(history)
+        best = best_epoch(self.history)
+        self.best = math.inf if best is None else self.history[best - 1][MONITOR]
+        self.counts = {}
+        for count in counts:
+            self.counts[f"{count.split}_records_read"] = count.read
+            self.counts[f"{count.split}_records_declared"] = count.declared
+        self._learning_rate = None
 
     def on_epoch_begin(self, epoch, logs=None):
-        self.bad_records.reset()
+        self._learning_rate = float(np.asarray(self.model.optimizer.learning_rate))
 
     def on_epoch_end(self, epoch, logs=None):
-        if self.bad_records.count:
-            print(f"epoch {epoch + 1}: {self.bad_records.summary()}")
-        if logs is not None:
-            logs["skipped_records"] = self.bad_records.count
+        metrics = {key: float(value) for key, value in (logs or {}).items()}
+        self.history.append({"epoch": epoch, "learning_rate": self._learning_rate, **metrics,
+                             **self.counts})
+        self.run.write_history(self.history)
+        self.run.save_checkpoint(self.model, epoch + 1)
+        value = metrics.get(MONITOR, math.nan)
+        if value < self.best:  # False for NaN
+            self.best = value
+            self.run.set_best(epoch + 1)
+
+
+def best_epoch(history):
+    """The 1-based epoch of the lowest MONITOR in history rows, or None."""
+    rows = [row for row in history if math.isfinite(row.get(MONITOR, math.nan))]
+    return int(min(rows, key=lambda row: row[MONITOR])["epoch"]) + 1 if rows else None
 
 
 class _CostEstimate(keras.callbacks.Callback):
@@ -149,86 +138,98 @@ def describe_devices():
     return f"training on the CPU ({os.cpu_count()} cores; no GPU visible to TensorFlow)"
 
 
-def count_steps_per_epoch(data_dir, train_config):
-    """Steps for one pass over the training split: ceil(records / batch size)."""
-    files = schema.split_files(data_dir, "train")
-    if not files:
-        raise FileNotFoundError(f"{data_dir}/train: no *.tfrecord shards")
-    records = int(tf.data.TFRecordDataset(files).reduce(0, lambda n, _: n + 1))
-    return max(1, math.ceil(records / train_config.batch_size))
+def check_data(data_dir, train_config, strict=False):
+    """[RecordCount of train, of val] (pipeline.count_records), each printed as one line.
+
+    Raises FileNotFoundError (no dataset.json or shards) or schema.DatasetError when the data
+    cannot train train_config: an invalid dataset.json, a train split without the label kind
+    that every batch needs, an empty val split, or, when strict, a split that is not complete
+    (a record that does not parse, a damaged shard, fewer or more records than declared).
+    """
+    counts = list(pipeline.count_splits(data_dir, COUNTED_SPLITS, strict).values())
+    for count in counts:
+        print(count.summary())
+    train_count, val_count = counts
+    batch_size = train_config.batch_size
+    num_3d = pipeline.num_3d_per_batch(train_config.frac_3d, batch_size)
+    for kind, per_batch, available in (
+            ("3D-labelled", num_3d, train_count.with_3d),
+            ("2D-only", batch_size - num_3d, train_count.read - train_count.with_3d)):
+        if per_batch and not available:
+            raise schema.DatasetError(
+                f"{data_dir}/train: no readable {kind} example, but frac_3d "
+                f"{train_config.frac_3d} puts {per_batch} in every batch of {batch_size}")
+    if not val_count.read:
+        raise schema.DatasetError(f"{data_dir}/val: no readable example to validate on")
+    return counts
 
 
 def train(model_config, train_config, data_dir, run_dir, resume=False, strategy_name="default",
-          verbose="auto"):
-    """Trains into run_dir; returns the keras History rows read back from history.csv."""
-    checkpoints = os.path.join(run_dir, "checkpoints")
-    start_epoch, checkpoint = last_checkpoint(run_dir)
-    if checkpoint and not resume:
-        raise FileExistsError(f"{run_dir}: holds checkpoints of an earlier run; pass --resume "
-                              "to continue it or choose another --out")
-    if resume:
-        if checkpoint is None:
-            raise FileNotFoundError(f"{run_dir}: --resume given but no checkpoints/epoch-*.keras")
-        stored_model, stored_train, _ = read_run_config(run_dir)
-        if stored_model != model_config:
-            raise ValueError(f"{run_dir}: --resume with a model config that differs from the "
-                             "run's config.json")
-    os.makedirs(checkpoints, exist_ok=True)
-    _write_run_config(run_dir, model_config, train_config, data_dir, strategy_name)
+          strict=False, verbose="auto"):
+    """Trains into the run folder run_dir (module docstring); returns the history.csv rows.
 
+    Raises, before writing anything: FileNotFoundError or schema.DatasetError for data that
+    cannot train train_config (check_data; strict: any damaged record); FileExistsError when
+    run_dir holds a run and resume is False; RunError when resume is True and run_dir holds no
+    run or one with other settings (Run.check_resume).
+    """
+    run = Run(run_dir)
+    config = Run.config(model_config, train_config, data_dir, strategy_name)
+    if resume:
+        run.check_resume(config)
+    elif run.exists() or run.checkpoints():
+        raise FileExistsError(f"{run_dir}: holds an earlier run; pass --resume to continue it "
+                              "or choose another --out")
+    counts = check_data(data_dir, train_config, strict)
+    steps = train_config.steps_per_epoch or max(1, math.ceil(counts[0].read
+                                                             / train_config.batch_size))
     keras.utils.set_random_seed(train_config.seed)
     strategy = make_strategy(strategy_name)
-    bad_records = pipeline.BadRecords()
-    steps = train_config.steps_per_epoch or count_steps_per_epoch(data_dir, train_config)
+    with strategy.scope():
+        start_epoch, model = run.last_checkpoint() if resume else (0, None)
+        if model is None:
+            model = build_model(model_config, train_config.lambda_2d)
+            model.compile(optimizer=make_optimizer(train_config, steps))
+    history = [row for row in run.read_history() if row["epoch"] < start_epoch]
+    run.remove_temporaries()
+    run.write_config(config)
+    run.set_best(best_epoch(history))
+
     val_data = pipeline.build_dataset(data_dir, "val", model_config, train_config.batch_size,
-                                      training=False, bad_records=bad_records)
+                                      training=False)
     # Only the model's inputs: tf.distribute cannot split the string ids across replicas.
     val_data = val_data.map(lambda x, y: ({key: x[key] for key in INPUT_KEYS}, y))
-
-    with strategy.scope():
-        if checkpoint:
-            model = keras.saving.load_model(checkpoint)
-        else:
-            model = build_model(model_config, train_config.lambda_2d)
-            # The untrained model predicts the mean training pose (layers.JointHead).
-            model.set_pose_prior(statistics.mean_pose_box_m(data_dir, "train"))
-            model.compile(optimizer=make_optimizer(train_config, steps))
-
     print(describe_devices())
-    history = read_history(run_dir)
-    best = min((row[MONITOR] for row in history if MONITOR in row), default=None)
     callbacks = [
-        keras.callbacks.ModelCheckpoint(os.path.join(checkpoints, "epoch-{epoch:03d}.keras")),
-        keras.callbacks.ModelCheckpoint(os.path.join(run_dir, "best.keras"), monitor=MONITOR,
-                                        mode="min", save_best_only=True,
-                                        initial_value_threshold=best),
-        keras.callbacks.TensorBoard(os.path.join(run_dir, "logs")),
-        _SkippedRecords(bad_records),
-        keras.callbacks.CSVLogger(os.path.join(run_dir, "history.csv"), append=True),
-        _CostEstimate((train_config.epochs - start_epoch) * steps,
+        RunRecorder(run, history, counts),
+        keras.callbacks.TensorBoard(run.logs_dir),
+        _CostEstimate(max(0, train_config.epochs - start_epoch) * steps,
                       on_gpu=bool(tf.config.list_physical_devices("GPU"))),
     ]
     for epoch in range(start_epoch, train_config.epochs):
         dataset = pipeline.build_dataset(
             data_dir, "train", model_config, train_config.batch_size, training=True,
             frac_3d=train_config.frac_3d, augment=train_config.augment,
-            seed=train_config.seed * EPOCH_SEED_STRIDE + epoch, bad_records=bad_records)
+            seed=train_config.seed * EPOCH_SEED_STRIDE + epoch)
         model.fit(dataset, validation_data=val_data, initial_epoch=epoch, epochs=epoch + 1,
                   steps_per_epoch=steps, callbacks=callbacks, verbose=verbose)
-    history = read_history(run_dir)
+    history = run.read_history()
     if history:
-        epochs = [row["epoch"] + 1 for row in history]
-        panels = {"loss": {name: list(zip(epochs, [row[key] for row in history]))
-                           for name, key in (("train", "loss"), ("val", "val_loss"))
-                           if all(key in row for row in history)},
-                  "MPJPE 3D (cm)": {"val": [(e, row[MONITOR]) for e, row in zip(epochs, history)
-                                            if MONITOR in row]}}
-        plots.learning_curves(os.path.join(run_dir, "learning_curve.png"), panels)
+        _draw_learning_curve(run, history)
     return history
 
 
+def _draw_learning_curve(run, history):
+    epochs = [row["epoch"] + 1 for row in history]
+    panels = {"loss": {name: list(zip(epochs, [row[key] for row in history]))
+                       for name, key in (("train", "loss"), ("val", "val_loss"))
+                       if all(key in row for row in history)},
+              "MPJPE 3D (cm)": {"val": [(e, row[MONITOR]) for e, row in zip(epochs, history)
+                                        if MONITOR in row]}}
+    atomic_write(run.learning_curve_path, lambda path: plots.learning_curves(path, panels))
+
+
 DEFAULT_DATA_DIR = os.path.join("data", "synthetic")
-DEFAULT_RUNS_DIR = "runs"
 DEFAULT_SYNTHETIC_EXAMPLES = 20000
 
 
@@ -241,13 +242,3 @@ def ensure_default_data(data_dir=DEFAULT_DATA_DIR, num_examples=DEFAULT_SYNTHETI
     print(f"no dataset at {data_dir}: generating {num_examples} synthetic examples")
     synthetic.generate_dataset(data_dir, num_examples, seed=seed)
     return data_dir
-
-
-def newest_run(runs_dir=DEFAULT_RUNS_DIR):
-    """The most recently modified run folder under runs_dir that holds a best.keras."""
-    runs = [d for d in glob.glob(os.path.join(runs_dir, "*"))
-            if os.path.exists(os.path.join(d, "best.keras"))]
-    if not runs:
-        raise FileNotFoundError(f"{runs_dir}: no run folder with a best.keras; train first "
-                                "(python train.py) or pass --checkpoint/--run")
-    return max(runs, key=lambda d: os.path.getmtime(os.path.join(d, "best.keras")))

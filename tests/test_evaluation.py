@@ -1,16 +1,21 @@
-"""eval.py and hum3dil_tf.evaluation: table, JSON, predictions, report, clear errors."""
+"""eval.py and hum3dil_tf.evaluation: table, JSON, predictions, report, records read of those
+declared, clear errors."""
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 
 import numpy as np
 import pytest
 
+import eval as eval_cli
 from conftest import tiny_model_config
 from hum3dil_tf import evaluation, geometry, training
 from hum3dil_tf.config import TrainConfig
+from hum3dil_tf.data import schema
+from hum3dil_tf.run import Run, load_model
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -38,6 +43,12 @@ def test_eval_cli_writes_table_json_predictions_and_report(run_dir, synthetic_da
     for key in ("mpjpe_3d_cm", "mpjpe_2d_px", "pck_3d", "oks_ap_3d", "per_joint_mpjpe_3d_cm",
                 "num_examples", "num_joints_3d"):
         assert key in summary, key
+    declared = json.loads(open(os.path.join(synthetic_data, "dataset.json")).read())["counts"]
+    assert summary["records"] == {"split": "test", "declared": declared["test"]["examples"],
+                                  "read": summary["num_examples"], "skipped": 0,
+                                  "damaged_shards": []}
+    assert f"test: read {summary['num_examples']} of {summary['num_examples']} records " \
+           "declared in dataset.json" in done.stdout
     predictions = np.load(npz_path)
     n = summary["num_examples"]
     assert n > 0 and predictions["keypoints_3d_pred"].shape == (n, 14, 3)
@@ -53,7 +64,7 @@ def test_eval_cli_writes_table_json_predictions_and_report(run_dir, synthetic_da
 
 
 def test_labels_in_vehicle_frame_match_the_records(run_dir, synthetic_data):
-    model = evaluation.load_checkpoint(os.path.join(run_dir, "best.keras"))
+    model = load_model(Run(run_dir).best_path)
     predictions = evaluation.predict_split(model, synthetic_data, "val", batch_size=5)
     # Vehicle-frame labels survive the box-frame round trip of the pipeline.
     back = geometry.vehicle_to_box(predictions["keypoints_3d"], predictions["box_3d"]).numpy()
@@ -71,17 +82,89 @@ def test_mean_pose_baseline_places_one_pose_in_every_box(synthetic_data):
     assert 0 < summary["mpjpe_3d_cm"] < 100
 
 
+def _eval_in_process(capsys, *args):
+    """(exit status, stdout, stderr lines) of eval.py's main."""
+    try:
+        eval_cli.main(list(args))
+        status = 0
+    except SystemExit as done:
+        status = done.code
+    out, err = capsys.readouterr()
+    return status, out, err.splitlines()
+
+
 def test_clear_errors(run_dir, synthetic_data, tmp_path):
     done = _eval("--checkpoint", str(tmp_path / "missing.keras"), "--data", synthetic_data)
-    assert done.returncode != 0 and "no such file" in done.stderr
+    assert done.returncode == 2 and "no such file" in done.stderr
     assert "Traceback" not in done.stderr
     (tmp_path / "empty" / "test").mkdir(parents=True)
     (tmp_path / "empty" / "dataset.json").write_text("{}")
     done = _eval("--run", run_dir, "--data", str(tmp_path / "empty"))
-    assert done.returncode != 0 and "no *.tfrecord" in done.stderr
+    assert done.returncode == 2 and "no *.tfrecord" in done.stderr
     assert "Traceback" not in done.stderr
     foreign = tmp_path / "foreign.keras"
     foreign.write_bytes(b"not a keras file")
     done = _eval("--checkpoint", str(foreign), "--data", synthetic_data)
-    assert done.returncode != 0 and "cannot be loaded" in done.stderr
+    assert done.returncode == 2 and "cannot load it as a .keras model" in done.stderr
     assert "Traceback" not in done.stderr
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--batch-size", "0"], "argument --batch-size: expected an integer >= 1"),
+    (["--predictions", "p.txt"], "argument --predictions: p.txt: expected a .npz file"),
+    (["--json", "/nonexistent/m.json"], "argument --json: /nonexistent/m.json: no such folder"),
+    (["--run", "/nonexistent"], "argument --run: /nonexistent: no such folder"),
+    (["--baseline", "--checkpoint", __file__], "argument --baseline: not allowed with"),
+    (["--preset", "small"], "argument --preset: only with --baseline"),
+    (["--split", "dev"], "argument --split: invalid choice"),
+])
+def test_eval_cli_names_a_bad_flag(flags, message, capsys):
+    status, _, err = _eval_in_process(capsys, *flags)
+    assert status == 2 and message in err[-1]
+
+
+def _damaged_copy(synthetic_data, tmp_path, damage):
+    """A copy of the dataset whose test split is damaged: a shard cut in half, or an extra
+    shard of random bytes."""
+    data = tmp_path / "data"
+    shutil.copytree(synthetic_data, data)
+    (shard,) = schema.split_files(str(data), "test")
+    if damage == "truncated":
+        size = os.path.getsize(shard)
+        with open(shard, "r+b") as f:
+            f.truncate(size // 2)
+    else:
+        (data / "test" / "test-random.tfrecord").write_bytes(np.random.default_rng(0).bytes(5000))
+    return str(data)
+
+
+@pytest.mark.parametrize("damage", ["truncated", "random bytes"])
+def test_damaged_records_are_reported_and_strict_refuses_them(run_dir, synthetic_data, tmp_path,
+                                                              capsys, damage):
+    data = _damaged_copy(synthetic_data, tmp_path, damage)
+    declared = schema.declared_examples(schema.read_dataset_info(data), "test")
+    status, out, _ = _eval_in_process(capsys, "--run", run_dir, "--data", data,
+                                      "--json", str(tmp_path / "m.json"))
+    assert status == 0
+    records = json.loads((tmp_path / "m.json").read_text())["records"]
+    assert records["declared"] == declared and records["skipped"] == 0
+    assert records["damaged_shards"] == (["test-00000-of-00001.tfrecord"]
+                                         if damage == "truncated" else ["test-random.tfrecord"])
+    if damage == "truncated":
+        assert 0 < records["read"] < declared
+    assert f"test: read {records['read']} of {declared} records declared in dataset.json; " \
+           "damaged shards end early: " in out
+    status, _, err = _eval_in_process(capsys, "--run", run_dir, "--data", data, "--strict")
+    assert status == 2 and len(err) == 1 and "not every declared record was read (strict)" in err[0]
+
+
+def test_invalid_dataset_json_is_named(run_dir, synthetic_data, tmp_path, capsys):
+    data = tmp_path / "data"
+    shutil.copytree(synthetic_data, data)
+    (data / "dataset.json").write_text('{"counts": {"test": -3}}')
+    status, _, err = _eval_in_process(capsys, "--run", run_dir, "--data", str(data))
+    assert status == 2 and len(err) == 1
+    assert f"{data}/dataset.json: counts.test: expected a count of examples >= 0" in err[0]
+    (data / "dataset.json").write_text("[1, 2")
+    status, _, err = _eval_in_process(capsys, "--run", run_dir, "--data", str(data))
+    assert status == 2 and f"{data}/dataset.json: not valid JSON" in err[0]

@@ -2,6 +2,7 @@
 
 import logging
 import math
+import os
 
 import numpy as np
 import pytest
@@ -323,17 +324,50 @@ def test_bad_records_are_skipped_counted_and_reported(tmp_path, caplog):
     bad_records.reset()
     assert bad_records.count == 0 and bad_records.summary() == ""
 
-    # Training skips them too and keeps going, counting each pass over the 2D-only stream
-    # (two examples a pass here) and logging each bad record once.
+    # Training skips them too and keeps going; its streams repeat and read ahead, so they
+    # count nothing (count_records does) and log nothing.
     (tmp_path / "train").symlink_to(tmp_path / "test")
     caplog.clear()
     with caplog.at_level(logging.WARNING, logger="hum3dil_tf.data.pipeline"):
         batches = first_batches(pipeline.build_dataset(tmp_path, "train", CONFIG, 4, True,
-                                                       frac_3d=0.5, seed=0,
-                                                       bad_records=bad_records), 6)
+                                                       frac_3d=0.5, seed=0), 6)
     assert all(has_3d_labels(y).sum() == 2 for _, y in batches)
-    assert bad_records.count >= 6 * 4
-    assert len(caplog.records) == 4
+    assert not caplog.records
+    with pytest.raises(ValueError, match="count_records"):
+        pipeline.build_dataset(tmp_path, "train", CONFIG, 4, True, bad_records=bad_records)
+
+    # One counting pass: each bad record once, against dataset.json's count.
+    info = {"counts": {"train": {"examples": 8}}}
+    with caplog.at_level(logging.WARNING, logger="hum3dil_tf.data.pipeline"):
+        count = pipeline.count_records(tmp_path, "train", info)
+    assert count == pipeline.RecordCount("train", declared=8, read=4, with_3d=2, skipped=4,
+                                         damaged_shards=())
+    assert len(caplog.records) == 4 and not count.complete
+    assert count.summary() == ("train: read 4 of 8 records declared in dataset.json; "
+                               "4 did not parse (logged above)")
+    assert pipeline.count_records(tmp_path, "train", {}).summary() == (
+        "train: read 4 records (dataset.json declares no count for train); "
+        "4 did not parse (logged above)")
+
+
+def test_count_records_finds_damaged_shards_and_missing_records(tmp_path):
+    rng = np.random.default_rng(4)
+    encoded = [schema.encode_example(make_values(rng, f"e-{i}", 4)) for i in range(4)]
+    whole, damaged = write_split(tmp_path, "val", [encoded[:2], encoded[2:]])
+    assert pipeline.count_records(tmp_path, "val", {"counts": {"val": 4}}).complete
+    missing = pipeline.count_records(tmp_path, "val", {"counts": {"val": 5}})
+    assert not missing.complete and missing.summary().endswith("; 1 missing")
+    data = open(damaged, "rb").read()
+    with open(damaged, "wb") as f:  # cut inside the second record
+        f.write(data[:len(data) - len(encoded[3]) // 2])
+    count = pipeline.count_records(tmp_path, "val", {"counts": {"val": {"examples": 4}}})
+    assert (count.read, count.skipped) == (3, 0)
+    assert count.damaged_shards == (os.path.basename(damaged),)
+    assert count.summary() == ("val: read 3 of 4 records declared in dataset.json; damaged "
+                               f"shards end early: {os.path.basename(damaged)}")
+    with pytest.raises(schema.DatasetError, match="strict"):
+        (tmp_path / "dataset.json").write_text('{"counts": {"val": 4}}')
+        pipeline.count_splits(tmp_path, ["val"], strict=True)
 
 
 def test_a_damaged_shard_ends_early_without_stopping(tmp_path):

@@ -1,6 +1,9 @@
-"""train.py / hum3dil_tf.training: run folder, resume determinism, mirrored strategy."""
+"""train.py / hum3dil_tf.training: run folder, resume determinism, settings checked on
+resume, flags checked at parse time, mirrored strategy."""
 
+import json
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -9,9 +12,12 @@ import keras
 import numpy as np
 import pytest
 
+import train as train_cli
 from conftest import tiny_model_config
 from hum3dil_tf import training
 from hum3dil_tf.config import TrainConfig
+from hum3dil_tf.data import schema
+from hum3dil_tf.run import Run, RunError
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -32,6 +38,12 @@ def test_run_folder_layout_and_resume_matches_uninterrupted(synthetic_data, tmp_
     whole = str(tmp_path / "whole")
     history = training.train(config, _train_config(), synthetic_data, whole, verbose=0)
     assert [row["epoch"] for row in history] == [0, 1]
+    # The rate of each epoch's steps, and how many records of the declared ones were read.
+    assert [row["learning_rate"] for row in history] == pytest.approx([1e-3, 0.99e-3])
+    declared = json.loads(open(os.path.join(synthetic_data, "dataset.json")).read())["counts"]
+    for split in ("train", "val"):
+        assert history[0][f"{split}_records_read"] == declared[split]["examples"]
+        assert history[0][f"{split}_records_declared"] == declared[split]["examples"]
     for name in ("config.json", "best.keras", "history.csv", "learning_curve.png",
                  "checkpoints/epoch-001.keras", "checkpoints/epoch-002.keras"):
         assert os.path.exists(os.path.join(whole, name)), name
@@ -43,25 +55,106 @@ def test_run_folder_layout_and_resume_matches_uninterrupted(synthetic_data, tmp_
     with pytest.raises(FileExistsError, match="--resume"):
         training.train(config, _train_config(), synthetic_data, parts, verbose=0)
     training.train(config, _train_config(), synthetic_data, parts, resume=True, verbose=0)
-    assert [row["epoch"] for row in training.read_history(parts)] == [0, 1]
+    assert [row["epoch"] for row in Run(parts).read_history()] == [0, 1]
 
     resumed = _weights(os.path.join(parts, "checkpoints", "epoch-002.keras"))
     uninterrupted = _weights(os.path.join(whole, "checkpoints", "epoch-002.keras"))
     first_epoch = _weights(os.path.join(whole, "checkpoints", "epoch-001.keras"))
     assert any(not np.array_equal(a, b) for a, b in zip(first_epoch, uninterrupted))
     for a, b in zip(resumed, uninterrupted):
-        np.testing.assert_allclose(a, b, atol=1e-6)
+        np.testing.assert_array_equal(a, b)  # bit-identical
 
 
-def test_resume_needs_a_checkpoint_and_the_same_config(synthetic_data, tmp_path):
-    with pytest.raises(FileNotFoundError, match="no checkpoints"):
+def test_resume_needs_a_run_and_the_same_settings(synthetic_data, tmp_path):
+    with pytest.raises(RunError, match="not a training run folder"):
         training.train(tiny_model_config(), _train_config(), synthetic_data,
                        str(tmp_path / "empty"), resume=True, verbose=0)
     run = str(tmp_path / "run")
     training.train(tiny_model_config(), _train_config(epochs=1), synthetic_data, run, verbose=0)
-    with pytest.raises(ValueError, match="differs"):
-        training.train(tiny_model_config(embed_dim=32), _train_config(), synthetic_data, run,
-                       resume=True, verbose=0)
+    config_json = (tmp_path / "run" / "config.json").read_bytes()
+    other_data = tmp_path / "other_data"
+    other_data.symlink_to(synthetic_data)
+    for model_config, train_config, data, field in (
+            (tiny_model_config(embed_dim=32), _train_config(), synthetic_data,
+             "model.embed_dim 32 (the run's: 16)"),
+            (tiny_model_config(), _train_config(learning_rate=2e-3), synthetic_data,
+             "train.learning_rate 0.002 (the run's: 0.001)"),
+            (tiny_model_config(), _train_config(batch_size=8), synthetic_data,
+             "train.batch_size 8 (the run's: 4)"),
+            (tiny_model_config(), _train_config(), str(other_data), "data ")):
+        with pytest.raises(RunError, match="differ from its config.json") as error:
+            training.train(model_config, train_config, data, run, resume=True, verbose=0)
+        assert field in str(error.value)
+        # A failed resume writes nothing.
+        assert (tmp_path / "run" / "config.json").read_bytes() == config_json
+    with pytest.raises(FileExistsError, match="--resume"):
+        training.train(tiny_model_config(), _train_config(), synthetic_data, run, verbose=0)
+
+
+def test_data_is_counted_once_and_checked_before_training(synthetic_data, tmp_path, capsys):
+    data = tmp_path / "data"
+    shutil.copytree(synthetic_data, data)
+    (data / "train" / "train-random.tfrecord").write_bytes(np.random.default_rng(0).bytes(5000))
+    train_count, val_count = training.check_data(str(data), _train_config())
+    assert train_count.damaged_shards == ("train-random.tfrecord",) and val_count.complete
+    assert "damaged shards end early: train-random.tfrecord" in capsys.readouterr().out
+    with pytest.raises(schema.DatasetError, match="train: not every declared record was read"):
+        training.check_data(str(data), _train_config(), strict=True)
+    for shard in (data / "train").glob("train-0*"):  # only the damaged shard is left
+        shard.unlink()
+    with pytest.raises(schema.DatasetError, match="no readable 3D-labelled example, but "
+                                                  "frac_3d 0.25 puts 1 in every batch of 4"):
+        training.check_data(str(data), _train_config())
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--lr", "-1"], "argument --lr: learning_rate: expected a finite number > 0"),
+    (["--lr", "nan"], "argument --lr: learning_rate"),
+    (["--lambda", "-1"], "argument --lambda: lambda_2d: expected a finite number >= 0"),
+    (["--lambda", "nan"], "argument --lambda: lambda_2d"),
+    (["--lr-decay", "-1"], "argument --lr-decay: lr_decay_rate: expected a factor in (0, 1]"),
+    (["--lr-decay", "1.5"], "argument --lr-decay"),
+    (["--epochs", "0"], "argument --epochs: epochs: expected an integer >= 1"),
+    (["--epochs", "-1"], "argument --epochs"),
+    (["--steps-per-epoch", "-1"], "argument --steps-per-epoch: steps_per_epoch"),
+    (["--batch-size", "0"], "argument --batch-size: batch_size"),
+    (["--frac-3d", "1.5"], "argument --frac-3d: frac_3d"),
+    (["--seed", "-1"], "argument --seed: seed"),
+    (["--synthetic-examples", "0"], "argument --synthetic-examples: expected an integer >= 1"),
+    (["--data", "/nonexistent"], "argument --data: /nonexistent: no such folder"),
+    (["--resume"], "argument --resume: needs --out"),
+    (["--preset", "huge"], "argument --preset: invalid choice"),
+])
+def test_train_cli_names_a_bad_flag(flags, message, capsys):
+    with pytest.raises(SystemExit) as done:
+        train_cli.main(flags)
+    assert done.value.code == 2
+    assert message in capsys.readouterr().err.splitlines()[-1]
+
+
+def test_train_cli_reports_data_and_generation_errors_in_one_line(tmp_path, capsys,
+                                                                  monkeypatch):
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "dataset.json").write_text("{not json")
+    with pytest.raises(SystemExit) as done:
+        train_cli.main(["--data", str(tmp_path / "data"), "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err.splitlines()
+    assert done.value.code == 2 and len(err) == 1
+    assert err[0].startswith("train.py: error: ") and "dataset.json: not valid JSON" in err[0]
+    assert not (tmp_path / "run").exists()
+
+    from hum3dil_tf.data import synthetic
+    from hum3dil_tf.data.synthetic.generator import GenerationError
+
+    def fail(*args, **kwargs):
+        raise GenerationError("a synthetic worker process died: test")
+    monkeypatch.setattr(synthetic, "generate_dataset", fail)
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as done:
+        train_cli.main(["--epochs", "1"])
+    err = capsys.readouterr().err.splitlines()
+    assert done.value.code == 2
+    assert err == ["train.py: error: a synthetic worker process died: test"]
 
 
 def test_training_lowers_the_loss(synthetic_data, tmp_path):

@@ -28,19 +28,23 @@ the points of the record before trimming) and `box_2d` (float32 [B, 4], the came
 example's id, so an example is always sampled alike.
 
 Bad records: a record that does not parse (garbage bytes, a feature of the wrong size or not
-finite, an image that is not a JPEG) is skipped, logged as a warning with its file, its index
-in the file and the reason (once), and counted in a `BadRecords` (show `summary()` at the end
-of an epoch). The check runs on every record without raising: parsing runs in a nested one-element
-dataset with `ignore_errors`, and only a failure takes the slow Python path that logs it. A
-shard whose TFRecord framing is damaged (truncated, bad checksum) ends at the damage, with
-TensorFlow's own warning. In training, both streams check every record; the 2D-only one (the 3D
-one when frac_3d = 1) logs and counts them, so each bad record is reported once per pass over
-that stream. A JPEG truncated after a valid header decodes as far as it goes, the rest
-filled in (tf.io.decode_jpeg's try_recover_truncated).
+finite, an image that is not a JPEG) is skipped. The check runs on every record without
+raising: parsing runs in a nested one-element dataset with `ignore_errors`, and only a failure
+takes the slow Python path that logs it. A shard whose TFRecord framing is damaged (truncated,
+bad checksum, not a TFRecord file) ends at the damage. A JPEG truncated after a valid header
+decodes as far as it goes, the rest filled in (tf.io.decode_jpeg's try_recover_truncated).
+
+Counting: `count_records` makes one pass over a split and returns a `RecordCount`: the records
+read, those skipped (each logged once, with its file, index and reason), the shards that end
+early, against the count dataset.json declares. It is the one place that counts: training
+streams drop bad records silently (they repeat and read ahead, so they would count a record
+many times), and an evaluation pass counts into a `BadRecords` only when given one.
 """
 
 import collections
+import dataclasses
 import logging
+import os
 import math
 import re
 import threading
@@ -102,6 +106,89 @@ class BadRecords:
     def reset(self):
         with self._lock:
             self._per_file.clear()
+
+
+@dataclasses.dataclass(frozen=True)
+class RecordCount:
+    """One pass over a split (count_records).
+
+    declared: examples that dataset.json declares for the split, or None.
+    read: records that parse (the examples training or evaluation uses); with_3d: those of
+    them with 3D labels. skipped: records that do not parse. damaged_shards: shards whose
+    framing ends early (their remaining records cannot be read or counted).
+    """
+
+    split: str
+    declared: object  # int or None
+    read: int
+    with_3d: int
+    skipped: int
+    damaged_shards: tuple
+
+    @property
+    def complete(self):
+        """Every declared record was read, none skipped, no shard damaged."""
+        return self.read == self.declared and not self.skipped and not self.damaged_shards
+
+    def summary(self):
+        """One line, e.g. 'test: read 12 of 20 records declared in dataset.json; ...'."""
+        if self.declared is None:
+            line = (f"{self.split}: read {self.read} records (dataset.json declares no count "
+                    f"for {self.split})")
+        else:
+            line = f"{self.split}: read {self.read} of {self.declared} records declared in " \
+                   "dataset.json"
+        problems = []
+        if self.skipped:
+            problems.append(f"{self.skipped} did not parse (logged above)")
+        if self.damaged_shards:
+            problems.append("damaged shards end early: " + ", ".join(self.damaged_shards))
+        elif self.declared is not None and self.read + self.skipped != self.declared:
+            problems.append(f"{self.declared - self.read - self.skipped} missing")
+        return "; ".join([line] + problems)
+
+    def as_dict(self):
+        """The counts as JSON values (split, declared, read, skipped, damaged_shards)."""
+        return {"split": self.split, "declared": self.declared, "read": self.read,
+                "skipped": self.skipped, "damaged_shards": list(self.damaged_shards)}
+
+
+TFRECORD_FRAMING_BYTES = 16  # per record: length (8), its CRC (4), the data's CRC (4)
+
+
+def count_splits(root, splits, strict=False):
+    """{split: RecordCount} of the dataset folder root (count_records).
+
+    Raises FileNotFoundError (no dataset.json, a split without shards), schema.DatasetError
+    for an invalid dataset.json and, when strict, for a split that is not complete."""
+    info = schema.read_dataset_info(root)
+    counts = {split: count_records(root, split, info) for split in splits}
+    for count in counts.values():
+        if strict and not count.complete:
+            raise schema.DatasetError(f"{root}/{count.split}: not every declared record was "
+                                      f"read (strict): {count.summary()}")
+    return counts
+
+
+def count_records(root, split, info):
+    """The RecordCount of split under the dataset folder root, in one pass over its shards;
+    info is its dataset.json (schema.read_dataset_info). Each bad record is logged once.
+    A shard is damaged when its records' framed sizes do not add up to the file's size.
+    Raises FileNotFoundError when the split has no shards."""
+    files = _split_files(root, split)
+    bad_records = BadRecords()
+    check = _record_checker(bad_records)
+    read = with_3d = 0
+    damaged = []
+    for path in files:
+        checked = _read_shard(path).map(check, num_parallel_calls=tf.data.AUTOTUNE)
+        shard_read, shard_3d, framed_bytes = (int(n) for n in checked.reduce(
+            (tf.constant(0, tf.int64),) * 3, _add_record))
+        read, with_3d = read + shard_read, with_3d + shard_3d
+        if framed_bytes != os.path.getsize(path):
+            damaged.append(os.path.basename(path))
+    return RecordCount(split, schema.declared_examples(info, split), read, with_3d,
+                       bad_records.count, tuple(damaged))
 
 
 def resize_crop(image, crop_height_px, crop_width_px):
@@ -198,8 +285,8 @@ def build_dataset(root, split, config, batch_size, training, *, frac_3d=TrainCon
       augment: training only: flip, point jitter and colour jitter (augment.augment_example).
       seed: None, or an int that makes shuffling, sampling and augmentation repeatable
         (evaluation: an example's point sample depends only on seed and its id).
-      bad_records: a BadRecords that counts the skipped records (one is made if None; bad
-        records are logged either way).
+      bad_records: evaluation only: a BadRecords that counts and logs the skipped records
+        (None: they are dropped silently; count_records counts a split).
       shuffle_buffer: records held by each shuffle buffer.
 
     Raises:
@@ -212,11 +299,9 @@ def build_dataset(root, split, config, batch_size, training, *, frac_3d=TrainCon
         raise ValueError(f"frac_3d: expected a fraction in [0, 1], got {frac_3d}")
     if augment and not training:
         raise ValueError("augment: augmentation is for training only (training=False)")
-    files = schema.split_files(root, split)
-    if not files:
-        raise FileNotFoundError(f"{root}/{split}: no *.tfrecord shards (expected "
-                                f"DIR/{split}/*.tfrecord, see docs/CONTRACTS.md)")
-    bad_records = BadRecords() if bad_records is None else bad_records
+    if bad_records is not None and training:
+        raise ValueError("bad_records: training streams do not count; use count_records")
+    files = _split_files(root, split)
     if not training:
         return _evaluation_batches(files, config, batch_size, seed, bad_records)
 
@@ -230,10 +315,8 @@ def build_dataset(root, split, config, batch_size, training, *, frac_3d=TrainCon
         missing = (f"{root}/{split} has no usable {kind} examples, but frac_3d={frac_3d} puts "
                    f"{size} of them in every batch of {batch_size}")
         stream_seed = None if seed is None else seed + int(has_3d)
-        # Both streams read every record; one of them reports the bad ones.
-        reporter = bad_records if not has_3d or not num_2d else None
         streams.append(_training_stream(files, has_3d, size, config, augment, stream_seed,
-                                        shuffle_buffer, reporter, missing))
+                                        shuffle_buffer, missing))
     if len(streams) == 1:
         batches = streams[0]
     else:
@@ -252,10 +335,9 @@ def _mixed_order(num_3d, batch_size):
     return [slots_3d[slot] if slot in slots_3d else next(others) for slot in range(batch_size)]
 
 
-def _training_stream(files, has_3d, size, config, augment, seed, shuffle_buffer, reporter,
-                     missing):
+def _training_stream(files, has_3d, size, config, augment, seed, shuffle_buffer, missing):
     """Endless batches of `size` examples with (has_3d) or without 3D labels."""
-    records = _checked_records(files, shuffle_files=True, seed=seed, reporter=reporter)
+    records = _checked_records(files, shuffle_files=True, seed=seed, reporter=None)
     records = records.filter(lambda serialized, is_3d: is_3d == has_3d)
     records = records.map(lambda serialized, is_3d: serialized)
     records = records.shuffle(shuffle_buffer, seed=seed, reshuffle_each_iteration=True)
@@ -298,9 +380,24 @@ def _raising(message):
     return tf.data.Dataset.from_tensors(0).map(fail)
 
 
+def _add_record(total, record):
+    """Running (read, with_3d, framed bytes) over checked records (serialized, ok, has_3d)."""
+    serialized, ok, has_3d = record
+    return (total[0] + tf.cast(ok, tf.int64), total[1] + tf.cast(ok & has_3d, tf.int64),
+            total[2] + tf.cast(tf.strings.length(serialized), tf.int64) + TFRECORD_FRAMING_BYTES)
+
+
+def _split_files(root, split):
+    files = schema.split_files(root, split)
+    if not files:
+        raise FileNotFoundError(f"{root}/{split}: no *.tfrecord shards (expected "
+                                f"DIR/{split}/*.tfrecord, see docs/CONTRACTS.md)")
+    return files
+
+
 def _read_shard(path):
     """(path, index, serialized) for each record of one shard; a damaged shard ends early."""
-    records = tf.data.TFRecordDataset(path).ignore_errors(log_warning=True)
+    records = tf.data.TFRecordDataset(path).ignore_errors(log_warning=False)
     return records.enumerate().map(lambda index, serialized: (path, index, serialized))
 
 
@@ -316,7 +413,14 @@ def _checked_records(files, shuffle_files, seed, reporter):
         paths = paths.shuffle(len(files), seed=seed, reshuffle_each_iteration=True)
     records = paths.interleave(_read_shard, cycle_length=min(len(files), SHARDS_READ_AT_ONCE),
                                num_parallel_calls=tf.data.AUTOTUNE, deterministic=True)
+    checked = records.map(_record_checker(reporter), num_parallel_calls=tf.data.AUTOTUNE)
+    checked = checked.filter(lambda serialized, ok, has_3d: ok)
+    return checked.map(lambda serialized, ok, has_3d: (serialized, has_3d))
 
+
+def _record_checker(reporter):
+    """(path, index, serialized) -> (serialized, ok, has_3d); a bad record is counted and
+    logged by reporter (a BadRecords) unless it is None."""
     def check(path, index, serialized):
         parsed = tf.data.Dataset.from_tensors(serialized).map(_inspect).ignore_errors(
             log_warning=False)
@@ -327,10 +431,7 @@ def _checked_records(files, shuffle_files, seed, reporter):
                 lambda *args: _report(reporter, *args), [path, index, serialized], tf.bool),
                 []))
         return serialized, ok, has_3d
-
-    checked = records.map(check, num_parallel_calls=tf.data.AUTOTUNE)
-    checked = checked.filter(lambda serialized, ok, has_3d: ok)
-    return checked.map(lambda serialized, ok, has_3d: (serialized, has_3d))
+    return check
 
 
 def _inspect(serialized):

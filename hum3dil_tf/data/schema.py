@@ -172,10 +172,47 @@ def write_dataset_info(root, info):
         json.dump(info, f, indent=1, sort_keys=True)
 
 
+class DatasetError(ValueError):
+    """A dataset folder that cannot be used as asked: an unreadable dataset.json, damaged
+    records under `strict`, a split without the examples a run needs. The CLIs print the
+    message as one line."""
+
+
 def read_dataset_info(root):
-    """Reads root/dataset.json; raises FileNotFoundError with a clear message when absent."""
+    """root/dataset.json as a dict. FileNotFoundError when absent; DatasetError naming the file
+    when it is not a JSON object, has another schema_version or a count that is not one."""
     path = os.path.join(root, "dataset.json")
     if not os.path.exists(path):
         raise FileNotFoundError(f"{path}: no dataset.json; is {root!r} a hum3dil dataset folder?")
-    with open(path) as f:
-        return json.load(f)
+    try:
+        with open(path, encoding="utf-8") as f:
+            info = json.load(f)
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise DatasetError(f"{path}: not valid JSON ({error})") from error
+    if not isinstance(info, dict):
+        raise DatasetError(f"{path}: expected a JSON object, got {type(info).__name__}")
+    version = info.get("schema_version", SCHEMA_VERSION)
+    if version != SCHEMA_VERSION:
+        raise DatasetError(f"{path}: schema_version {version!r}; this code reads version "
+                           f"{SCHEMA_VERSION}")
+    counts = info.get("counts", {})
+    if not isinstance(counts, dict):
+        raise DatasetError(f"{path}: counts: expected an object of split -> count")
+    for split in counts:
+        _declared(counts[split], f"{path}: counts.{split}")
+    return info
+
+
+def declared_examples(info, split):
+    """The number of examples that dataset.json (read_dataset_info) declares for split, or
+    None when it declares none. counts[split] is {"examples": N, ...} (synthetic) or N (WOD)."""
+    counts = info.get("counts", {})
+    return _declared(counts[split], split) if split in counts else None
+
+
+def _declared(value, where):
+    examples = value.get("examples") if isinstance(value, dict) else value
+    if isinstance(examples, bool) or not isinstance(examples, int) or examples < 0:
+        raise DatasetError(f"{where}: expected a count of examples >= 0 (N or "
+                           f"{{\"examples\": N}}), got {value!r}")
+    return examples

@@ -4,7 +4,8 @@ An experiment's folder is a training run folder (hum3dil_tf.training) plus RUN/e
 its record: the configs, the data folder, the parameter count, the training time and the
 metrics on val and test of the model after the last step (not RUN/best.keras, which is chosen
 on val). A folder whose experiment.json holds the same configs and data is read back instead
-of trained again, so an interrupted ablation or sweep continues where it stopped.
+of trained again, and an unfinished run is resumed, so an interrupted ablation or sweep
+continues where it stopped.
 """
 
 import dataclasses
@@ -17,6 +18,7 @@ import keras
 from hum3dil_tf import evaluation, training
 from hum3dil_tf.data import pipeline
 from hum3dil_tf.model import build_model
+from hum3dil_tf.run import Run
 
 RECORD_FILE = "experiment.json"
 SPLITS = ("val", "test")
@@ -37,7 +39,8 @@ def run_experiment(model_config, train_config, data_dir, run_dir, verbose=2):
     Record: {"model": ModelConfig fields, "train": TrainConfig fields, "data": absolute path,
     "params": int, "train_seconds": wall time of training.train (steps and per-epoch
     validation), "val" and "test": {METRIC_KEYS: value or None}}.
-    Raises FileExistsError when run_dir holds another experiment or an unfinished run.
+    Raises FileExistsError when run_dir holds another experiment, RunError when it holds an
+    unfinished run with other settings.
     """
     configs = _configs(model_config, train_config, data_dir)
     path = os.path.join(run_dir, RECORD_FILE)
@@ -49,10 +52,11 @@ def run_experiment(model_config, train_config, data_dir, run_dir, verbose=2):
                                   "choose another --runs folder")
         return record
     start = time.perf_counter()
-    training.train(model_config, train_config, data_dir, run_dir, verbose=verbose)
+    run = Run(run_dir)
+    training.train(model_config, train_config, data_dir, run_dir, resume=run.exists(),
+                   verbose=verbose)
     train_seconds = time.perf_counter() - start
-    _, checkpoint = training.last_checkpoint(run_dir)
-    model = evaluation.load_checkpoint(checkpoint)
+    _, model = run.last_checkpoint(compile=False)
     record = dict(configs, params=model.count_params(), train_seconds=train_seconds)
     for split in SPLITS:
         summary = evaluation.summarize(evaluation.predict_split(model, data_dir, split))

@@ -1,0 +1,245 @@
+"""A training run folder: its files, how they are written, and how a model is loaded.
+
+Layout (RUN = train.py --out):
+  RUN/config.json                 {"model": ModelConfig fields, "train": TrainConfig fields,
+                                   "data": absolute data folder, "strategy": name}
+  RUN/checkpoints/epoch-NNN.keras full model with optimizer state after epoch NNN (1-based)
+  RUN/best.keras                  a copy of the checkpoint with the lowest validation MPJPE
+  RUN/history.csv                 one row per epoch (hum3dil_tf.training.RunRecorder)
+  RUN/logs/                       TensorBoard (train/ and validation/)
+  RUN/learning_curve.png          loss and validation MPJPE per epoch
+
+Every file but logs/ is written whole or not at all (`atomic_write`: a temporary file in the
+same folder, fsync, rename), so a process killed at any point leaves each file under its
+final name either as it was or complete. A temporary is named `.<stem>.tmp-<pid><suffix>`;
+the next training in the folder removes those of killed writes.
+"""
+
+import csv
+import dataclasses
+import glob
+import json
+import os
+import re
+import shutil
+import zipfile
+
+import keras
+
+from hum3dil_tf.model import HUM3DIL
+
+DEFAULT_RUNS_DIR = "runs"
+MONITOR = "val_mpjpe_3d_cm"  # best.keras has the lowest value of this history column
+# TrainConfig fields that --resume may change: more epochs continue a finished run.
+RESUMABLE_FIELDS = ("epochs",)
+_EPOCH_FILE = re.compile(r"epoch-(\d+)\.keras")
+_TEMPORARY = re.compile(r"\..+\.tmp-\d+(\.\w+)?")
+
+
+class RunError(Exception):
+    """A run folder or model file that cannot be used as asked (a changed setting on resume,
+    an unreadable config.json or checkpoint). The CLIs print the message as one line."""
+
+
+def atomic_write(path, write):
+    """Creates or replaces the file path whole: write(temporary) writes a temporary file in
+    the same folder (with path's suffix, which Keras and Matplotlib need), which is flushed to
+    disk and renamed to path. On failure the temporary is removed and path is unchanged;
+    an OSError (disk full, file too large) becomes a RunError naming path."""
+    folder, name = os.path.split(os.path.abspath(path))
+    stem, suffix = os.path.splitext(name)
+    temporary = os.path.join(folder, f".{stem}.tmp-{os.getpid()}{suffix}")
+    try:
+        write(temporary)
+        _fsync(temporary)
+        os.replace(temporary, path)
+    except BaseException as error:
+        if os.path.exists(temporary):
+            os.remove(temporary)
+        if isinstance(error, OSError):
+            raise RunError(f"{path}: cannot write it ({error}); the file is unchanged") \
+                from error
+        raise
+    _fsync(folder)  # the rename itself
+
+
+def _fsync(path):
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def load_model(path, compile=False):
+    """The HUM3DIL model saved at path (a .keras file; compile: with its optimizer state).
+
+    Raises FileNotFoundError when there is no such file, RunError naming it when it is not a
+    whole .keras archive (truncated, another format) or holds another kind of model."""
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{path}: no such Keras model file")
+    try:
+        with zipfile.ZipFile(path) as archive:  # Keras says "File not found" for a partial one
+            archive.getinfo("config.json")
+        model = keras.saving.load_model(path, compile=compile)
+    except Exception as error:  # whatever keeps the file from loading
+        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise RunError(f"{path}: cannot load it as a .keras model saved by training "
+                       f"({reason})") from error
+    if not isinstance(model, HUM3DIL):
+        raise RunError(f"{path}: holds a {type(model).__name__}, not a HUM3DIL model")
+    return model
+
+
+class Run:
+    """The run folder at path (module docstring); nothing is read or written until asked."""
+
+    def __init__(self, path):
+        self.path = path
+        self.config_path = os.path.join(path, "config.json")
+        self.history_path = os.path.join(path, "history.csv")
+        self.best_path = os.path.join(path, "best.keras")
+        self.checkpoint_dir = os.path.join(path, "checkpoints")
+        self.logs_dir = os.path.join(path, "logs")
+        self.learning_curve_path = os.path.join(path, "learning_curve.png")
+
+    @classmethod
+    def newest(cls, runs_dir=DEFAULT_RUNS_DIR):
+        """The run under runs_dir whose best.keras was written last; FileNotFoundError if none."""
+        runs = [cls(d) for d in glob.glob(os.path.join(runs_dir, "*"))]
+        runs = [run for run in runs if os.path.isfile(run.best_path)]
+        if not runs:
+            raise FileNotFoundError(f"{runs_dir}: no run folder with a best.keras; train first "
+                                    "(python train.py) or pass --checkpoint/--run")
+        return max(runs, key=lambda run: os.path.getmtime(run.best_path))
+
+    def exists(self):
+        """Whether a training started here (config.json is written before the first step)."""
+        return os.path.isfile(self.config_path)
+
+    def checkpoint_path(self, epoch):
+        """RUN/checkpoints/epoch-NNN.keras, the model after `epoch` (1-based) epochs."""
+        return os.path.join(self.checkpoint_dir, f"epoch-{epoch:03d}.keras")
+
+    def checkpoints(self):
+        """[(epoch, path)] of the epoch checkpoints, oldest first."""
+        found = []
+        for path in glob.glob(os.path.join(self.checkpoint_dir, "epoch-*.keras")):
+            match = _EPOCH_FILE.fullmatch(os.path.basename(path))
+            if match:
+                found.append((int(match.group(1)), path))
+        return sorted(found)
+
+    # config.json
+
+    def read_config(self):
+        """config.json as a dict (module docstring); RunError naming the file when absent or
+        unreadable."""
+        if not self.exists():
+            raise RunError(f"{self.config_path}: no such file; {self.path} is not a training "
+                           "run folder")
+        try:
+            with open(self.config_path, encoding="utf-8") as f:
+                stored = json.load(f)
+        except (UnicodeDecodeError, json.JSONDecodeError) as error:
+            raise RunError(f"{self.config_path}: not valid JSON ({error})") from error
+        if not (isinstance(stored, dict) and isinstance(stored.get("model"), dict)
+                and isinstance(stored.get("train"), dict) and isinstance(stored.get("data"), str)):
+            raise RunError(f"{self.config_path}: expected an object with model and train "
+                           "(objects) and data (a folder)")
+        return stored
+
+    def data_dir(self):
+        """The data folder this run was trained on (config.json)."""
+        return self.read_config()["data"]
+
+    @staticmethod
+    def config(model_config, train_config, data_dir, strategy_name):
+        """What config.json holds for these settings, as JSON reads it back."""
+        return json.loads(json.dumps({
+            "model": dataclasses.asdict(model_config), "train": dataclasses.asdict(train_config),
+            "data": os.path.abspath(data_dir), "strategy": strategy_name}))
+
+    def check_resume(self, config):
+        """RunError naming every setting of config (Run.config) that differs from the run's
+        config.json: a ModelConfig or TrainConfig field (but RESUMABLE_FIELDS) or the data
+        folder. The strategy may change (it decides where, not what, the run computes)."""
+        stored = self.read_config()
+        differences = []
+        for section in ("model", "train"):
+            names = list(stored[section]) + [n for n in config[section]
+                                             if n not in stored[section]]
+            for name in names:
+                old = stored[section].get(name, "absent")
+                new = config[section].get(name, "absent")
+                if old != new and not (section == "train" and name in RESUMABLE_FIELDS):
+                    differences.append(f"{section}.{name} {new} (the run's: {old})")
+        if stored["data"] != config["data"]:
+            differences.append(f"data {config['data']} (the run's: {stored['data']})")
+        if differences:
+            raise RunError(f"{self.path}: --resume with settings that differ from its "
+                           f"config.json: {'; '.join(differences)}. Resume with the run's "
+                           "settings, or train into another --out")
+
+    def write_config(self, config):
+        os.makedirs(self.path, exist_ok=True)
+        atomic_write(self.config_path, lambda tmp: _write_json(tmp, config))
+
+    # checkpoints and best.keras
+
+    def save_checkpoint(self, model, epoch):
+        """Writes the model after `epoch` (1-based) epochs, with its optimizer state."""
+        os.makedirs(self.checkpoint_dir, exist_ok=True)
+        atomic_write(self.checkpoint_path(epoch), model.save)
+
+    def last_checkpoint(self, compile=True):
+        """(epoch, model) of the newest checkpoint that loads, or (0, None) when none does.
+        Each newer one that does not load (partial, unreadable) is reported and passed over."""
+        for epoch, path in reversed(self.checkpoints()):
+            try:
+                return epoch, load_model(path, compile=compile)
+            except RunError as error:
+                print(f"{error}; resuming from the checkpoint before it")
+        return 0, None
+
+    def set_best(self, epoch):
+        """best.keras := the checkpoint of `epoch` (1-based); None removes best.keras."""
+        if epoch is None:
+            if os.path.exists(self.best_path):
+                os.remove(self.best_path)
+            return
+        atomic_write(self.best_path,
+                     lambda tmp: shutil.copyfile(self.checkpoint_path(epoch), tmp))
+
+    # history.csv
+
+    def read_history(self):
+        """Rows of history.csv as dicts of floats (an empty cell is left out); [] if absent."""
+        if not os.path.exists(self.history_path):
+            return []
+        with open(self.history_path, newline="") as f:
+            return [{k: float(v) for k, v in row.items() if v not in ("", None)}
+                    for row in csv.DictReader(f)]
+
+    def write_history(self, rows):
+        """Replaces history.csv with rows (dicts); columns in the order they first appear."""
+        columns = list(dict.fromkeys(key for row in rows for key in row))
+
+        def write(path):
+            with open(path, "w", newline="") as f:
+                writer = csv.DictWriter(f, columns)
+                writer.writeheader()
+                writer.writerows(rows)
+        atomic_write(self.history_path, write)
+
+    def remove_temporaries(self):
+        """Removes the temporaries that killed writes left (module docstring)."""
+        for folder in (self.path, self.checkpoint_dir):
+            for name in os.listdir(folder) if os.path.isdir(folder) else ():
+                if _TEMPORARY.fullmatch(name):
+                    os.remove(os.path.join(folder, name))
+
+
+def _write_json(path, value):
+    with open(path, "w", encoding="utf-8") as f:
+        json.dump(value, f, indent=1)
