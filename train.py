@@ -45,7 +45,8 @@ def make_parser():
                         help="learning-rate factor applied once per epoch, in (0, 1]")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--augment", action="store_true",
-                        help="flip / point jitter / colour jitter (not in the paper; off by default)")
+                        help="flip / point jitter / colour jitter (not in the paper; off by "
+                             "default)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --out from its last checkpoint")
     parser.add_argument("--strict", action="store_true",

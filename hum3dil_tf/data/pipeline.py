@@ -24,8 +24,9 @@ second time reshuffles, as tf.data does).
 Evaluation (`training=False`): one pass in a fixed order (a record from each shard in turn,
 shards in file order), no shuffle, no augmentation; the last batch may be smaller. x also
 holds METADATA_KEYS, which the model ignores: `id` (string [B]), `num_points` (int32 [B],
-the points of the record before trimming) and `box_2d` (float32 [B, 4], the camera box, px). Points are trimmed with a seed drawn from the
-example's id, so an example is always sampled alike.
+the points of the record before trimming) and `box_2d` (float32 [B, 4], the camera box, px).
+Points are trimmed with a seed drawn from the example's id, so an example is always sampled
+alike.
 
 Bad records: a record that does not parse (garbage bytes, a feature of the wrong size or not
 finite, an image that is not a JPEG) is skipped. The check runs on every record without

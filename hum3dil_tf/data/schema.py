@@ -118,7 +118,7 @@ def encode_example(values):
 
 def _parse_spec():
     spec = {}
-    for name, (kind, length) in FEATURES.items():
+    for name, (kind, _) in FEATURES.items():
         dtype = {FLOAT: tf.float32, INT: tf.int64, BYTES: tf.string}[kind]
         # Fixed-length features are parsed as variable length so that a wrong size gets
         # an error naming the feature instead of TensorFlow's generic one.
