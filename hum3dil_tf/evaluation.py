@@ -13,7 +13,7 @@ import numpy as np
 import tensorflow as tf
 
 from hum3dil_tf import camera, geometry, metrics, plots
-from hum3dil_tf.data import pipeline
+from hum3dil_tf.data import pipeline, schema
 from hum3dil_tf.model import INPUT_KEYS
 from hum3dil_tf.rig import load_rig
 
@@ -170,6 +170,14 @@ def _galleries(out_dir, p, error_cm, labelled):
 def write_json(path, summary):
     with open(path, "w") as f:
         json.dump(summary, f, indent=1)
+
+
+def check_dataset(data_dir):
+    """EvaluationError unless data_dir holds a dataset with a valid dataset.json."""
+    try:
+        schema.read_dataset_info(data_dir)
+    except (FileNotFoundError, schema.DatasetError) as error:
+        raise EvaluationError(str(error)) from error
 
 
 def mean_pose_baseline(data_dir, split, config, batch_size=64):
