@@ -237,8 +237,8 @@ def failure_gallery(path, error_cm, crops, points_uv_px, pred_3d, true_3d, true_
     return _save(figure, path)
 
 
-def learning_curves(path, panels):
-    """Learning curves, one panel per metric.
+def learning_curves(path, panels, x_label="epoch"):
+    """Learning curves, one panel per metric, against x_label (epochs by default).
 
     panels: {panel title: {series label: [(epoch, value), ...]}}, e.g.
     {"loss": {"train": [...], "val": [...]}, "val MPJPE 3D (cm)": {"val": [...]}}.
@@ -260,5 +260,5 @@ def learning_curves(path, panels):
         axes.grid(alpha=0.3)
         if series:
             axes.legend(fontsize=8)
-    axes_list[-1].set_xlabel("epoch")
+    axes_list[-1].set_xlabel(x_label)
     return _save(figure, path)

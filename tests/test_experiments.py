@@ -97,6 +97,23 @@ def test_ablations_cli_trains_the_chosen_variants_under_one_budget(recorded, syn
         assert [row["variant"] for row in json.load(f)["rows"]] == ["no_rgb", "full"]
 
 
+def test_ablations_draw_the_val_curve_of_every_variant(recorded, synthetic_data, tmp_path):
+    runs = tmp_path / "runs"
+    for name, errors in (("full", (9.0, 7.0)), ("no_rgb", (10.0, 8.5))):
+        (runs / name).mkdir(parents=True)
+        rows = "".join(f"{epoch},{error}\n" for epoch, error in enumerate(errors))
+        (runs / name / "history.csv").write_text("epoch,val_mpjpe_3d_cm\n" + rows)
+    cli.main(["ablations", *BUDGET, "--data", synthetic_data, "--variants", "full,no_rgb",
+              "--out", str(tmp_path / "out"), "--runs", str(runs)])
+    with open(tmp_path / "out" / "ablations.json") as f:
+        curves = {row["variant"]: row["val_curve"] for row in json.load(f)["rows"]}
+    # BUDGET: 2 epochs of 2 steps, so the points are after steps 2 and 4.
+    assert curves == {"no_rgb": [[2, 10.0], [4, 8.5]], "full": [[2, 9.0], [4, 7.0]]}
+    assert "![val MPJPE 3D of every variant](ablations_curves.png)" in \
+        (tmp_path / "out" / "ablations.md").read_text()
+    assert matplotlib.image.imread(tmp_path / "out" / "ablations_curves.png").shape[1] > 100
+
+
 def test_ablations_change_only_their_row_of_table_3(recorded, synthetic_data, tmp_path):
     cli.main(["ablations", *BUDGET, "--data", synthetic_data, "--out", str(tmp_path)])
     by_run = {os.path.basename(call["run"]): call for call in recorded}

@@ -16,7 +16,9 @@ import sys
 
 from hum3dil_tf import config as configs
 from hum3dil_tf import training
-from hum3dil_tf.evaluation import EvaluationError, check_dataset
+from hum3dil_tf.data import schema
+from hum3dil_tf.evaluation import EvaluationError
+from hum3dil_tf.run import RunError
 from hum3dil_tf.experiments import ablations, experiment, sweep
 
 DEFAULT_OUT = os.path.join("docs", "experiments")
@@ -153,7 +155,7 @@ def main(argv=None):
     runs = args.runs or os.path.join(DEFAULT_RUNS, args.command)
     try:
         data_dir = args.data or training.ensure_default_data(seed=args.seed)
-        check_dataset(data_dir)
+        schema.read_dataset_info(data_dir)
         steps = _steps(args, model_config, train_config, data_dir)
         train_config = dataclasses.replace(train_config, steps_per_epoch=steps // args.epochs)
         if args.command == "ablations":
@@ -165,7 +167,8 @@ def main(argv=None):
             results = sweep.run_sweep(model_config, train_config, data_dir, runs, args.lambdas,
                                       args.fracs_3d)
             paths = sweep.write_sweep(args.out, results, data_dir, args.preset)
-    except (EvaluationError, FileNotFoundError, FileExistsError) as error:
+    except (EvaluationError, schema.DatasetError, RunError, FileNotFoundError,
+            FileExistsError) as error:
         sys.exit(f"experiments: {error}")
     print("wrote " + ", ".join(str(p) for p in paths))
 

@@ -8,9 +8,11 @@ WOD validation MPJPE (docs/conventions.md); ours are on the val and test splits 
 import dataclasses
 import os
 
+from hum3dil_tf import plots
 from hum3dil_tf.evaluation import write_json
 from hum3dil_tf.experiments import report
 from hum3dil_tf.experiments.experiment import describe_budget, mean_pose_record, run_experiment
+from hum3dil_tf.run import Run
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,15 +52,22 @@ def run_ablations(model_config, train_config, data_dir, runs_dir, names=tuple(VA
     rows = []
     for name in (n for n in VARIANTS if n in names):
         variant = VARIANTS[name]
+        run_dir = os.path.join(runs_dir, name)
         record = run_experiment(dataclasses.replace(model_config, **variant.model_changes),
                                 dataclasses.replace(train_config, **variant.train_changes),
-                                data_dir, os.path.join(runs_dir, name), verbose)
-        rows.append(dict(record, variant=name))
+                                data_dir, run_dir, verbose)
+        rows.append(dict(record, variant=name, val_curve=val_curve(Run(run_dir), train_config)))
         print(f"{name}: {_summary_line(record)}")
     budget = (f"{describe_budget(train_config)}, λ = {train_config.lambda_2d:g} (0 in the "
               f"λ = 0 row), {train_config.frac_3d:g} of each batch with 3D labels")
     return {"rows": rows, "mean_pose": mean_pose_record(model_config, data_dir),
             "budget": budget}
+
+
+def val_curve(run, train_config):
+    """[(training step, val MPJPE 3D cm)] after each epoch of a finished run."""
+    return [((row["epoch"] + 1) * train_config.steps_per_epoch, row["val_mpjpe_3d_cm"])
+            for row in run.read_history() if "val_mpjpe_3d_cm" in row]
 
 
 def _summary_line(record):
@@ -88,7 +97,9 @@ def _metrics(record):
 
 
 def write_ablations(out_dir, results, data_dir, preset):
-    """out_dir/ablations.md (table and budget) and ablations.json (results); returns both."""
+    """out_dir/ablations.md (table, budget, learning curves), ablations.json (results) and
+    ablations_curves.png (val MPJPE 3D of every variant after each epoch); returns the .md
+    and .json paths."""
     os.makedirs(out_dir, exist_ok=True)
     rows = results["rows"]
     val_examples = rows[0]["val"]["num_examples"] if rows else 0
@@ -99,6 +110,13 @@ def write_ablations(out_dir, results, data_dir, preset):
         f"preset `{preset}`. One budget for every variant: {results['budget']}. "
         "Metrics: MPJPE of the model after its last step; the paper's are on WOD validation.",
         "", ablation_table(results), "", report.provenance()]
+    curves = {VARIANTS[row["variant"]].label: row["val_curve"] for row in rows
+              if row.get("val_curve")}
+    if curves:
+        curves_path = plots.learning_curves(
+            os.path.join(out_dir, "ablations_curves.png"), {"val MPJPE 3D (cm)": curves},
+            x_label="training step")
+        lines[-1:-1] = [f"![val MPJPE 3D of every variant]({os.path.basename(curves_path)})", ""]
     md_path = os.path.join(out_dir, "ablations.md")
     with open(md_path, "w") as f:
         f.write("\n".join(lines) + "\n")
