@@ -13,7 +13,8 @@ import numpy as np
 import tensorflow as tf
 
 from hum3dil_tf import camera, geometry, metrics, plots
-from hum3dil_tf.data import pipeline, schema
+from hum3dil_tf.data import pipeline, statistics
+from hum3dil_tf.keypoints import NUM_JOINTS
 from hum3dil_tf.model import INPUT_KEYS
 from hum3dil_tf.rig import load_rig
 
@@ -172,14 +173,6 @@ def write_json(path, summary):
         json.dump(summary, f, indent=1)
 
 
-def check_dataset(data_dir):
-    """EvaluationError unless data_dir holds a dataset with a valid dataset.json."""
-    try:
-        schema.read_dataset_info(data_dir)
-    except (FileNotFoundError, schema.DatasetError) as error:
-        raise EvaluationError(str(error)) from error
-
-
 def mean_pose_baseline(data_dir, split, config, batch_size=64):
     """The simple baseline: the mean training pose in the box frame, placed in each box.
 
@@ -187,19 +180,15 @@ def mean_pose_baseline(data_dir, split, config, batch_size=64):
     arrays of predict_split for `split` with keypoints_3d_pred set to the placed mean pose
     (keypoints_2d_pred is its projection through the camera model, as for the network).
     """
-    total_m, count = np.zeros((14, 3)), np.zeros((14, 1))
-    for _, y in _ordered_batches(data_dir, "train", config, batch_size):
-        labelled = (y["keypoints_3d_visibility"].numpy() > 0)[..., None]
-        total_m += (y["keypoints_3d_box"].numpy() * labelled).sum(0)
-        count += labelled.sum(0)
-    if not count.all():
-        raise EvaluationError(f"{data_dir}/train: some joint is never labelled in 3D; "
-                              "the mean-pose baseline needs every joint")
-    mean_pose_box_m = (total_m / count).astype(np.float32)
+    try:
+        mean_pose_box_m = statistics.mean_pose_box_m(data_dir, "train")
+    except ValueError as error:
+        raise EvaluationError(str(error)) from error
     parts = []
     for x, y in _ordered_batches(data_dir, split, config, batch_size):
-        placed = geometry.box_to_vehicle(
-            tf.broadcast_to(mean_pose_box_m, [tf.shape(x["box_3d"])[0], 14, 3]), x["box_3d"])
+        batch_pose_box_m = tf.broadcast_to(mean_pose_box_m,
+                                           [tf.shape(x["box_3d"])[0], NUM_JOINTS, 3])
+        placed = geometry.box_to_vehicle(batch_pose_box_m, x["box_3d"])
         uv_px, _, _ = camera.project_points(
             placed, {key: x[key] for key in camera.CALIBRATION_KEYS},
             {key: x[key] for key in camera.IMAGE_METADATA_KEYS})
