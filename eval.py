@@ -6,9 +6,10 @@ status 2.
 
 import argparse
 
-from hum3dil_tf import cli, evaluation, training
+from hum3dil_tf import cli, evaluation, report, training
 from hum3dil_tf.config import PRESETS, get_preset
 from hum3dil_tf.data import pipeline, schema
+from hum3dil_tf.json_file import write_json
 from hum3dil_tf.run import Run, RunError, load_model
 
 BASELINE_PRESET = "small"
@@ -63,6 +64,7 @@ def main(argv=None):
                 data_dir, args.split, get_preset(args.preset or BASELINE_PRESET),
                 args.batch_size)
             title = f"mean-pose baseline on {data_dir}/{args.split}"
+            examples = None  # no gallery: the same pose in every box
         else:
             if args.checkpoint:
                 run, checkpoint = None, args.checkpoint
@@ -71,26 +73,29 @@ def main(argv=None):
                 checkpoint = run.best_path
             data_dir = args.data or (run.data_dir() if run else training.DEFAULT_DATA_DIR)
             records = pipeline.count_splits(data_dir, [args.split], args.strict)[args.split]
-            predictions = evaluation.predict_split(load_model(checkpoint), data_dir,
-                                                   args.split, args.batch_size)
+            model = load_model(checkpoint)
+            predictions = evaluation.predict_split(model, data_dir, args.split,
+                                                   args.batch_size)
             title = f"{checkpoint} on {data_dir}/{args.split}"
+            examples = report.split_reader(data_dir, args.split, model.config,
+                                           args.batch_size)
     except USER_ERRORS as error:
         cli.exit_with_error(parser, error)
-    _report(args, predictions, title, records, gallery=not args.baseline)
+    _report(args, predictions, title, records, examples)
 
 
-def _report(args, predictions, title, records, gallery=True):
+def _report(args, predictions, title, records, examples):
     summary = dict(evaluation.summarize(predictions), records=records.as_dict())
     print(title)
     print(records.summary())
-    print(evaluation.format_table(summary))
+    print(report.format_table(summary))
     if args.json:
-        evaluation.write_json(args.json, summary)
+        write_json(args.json, summary)
     if args.predictions:
         evaluation.save_predictions(args.predictions, predictions)
     if args.out:
-        report = evaluation.write_report(args.out, predictions, summary, title, gallery)
-        print(f"report: {report}")
+        path = report.write_report(args.out, predictions, summary, title, examples)
+        print(f"report: {path}")
 
 
 if __name__ == "__main__":

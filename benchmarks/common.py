@@ -2,13 +2,14 @@
 tables and JSON files."""
 
 import datetime
-import json
 import os
 import platform
 import time
 
 import numpy as np
 import tensorflow as tf
+
+from hum3dil_tf import json_file
 
 MATMUL_SIZE = 2048
 
@@ -91,6 +92,4 @@ def write_json(path, figures):
     folder = os.path.dirname(path)
     if folder:
         os.makedirs(folder, exist_ok=True)
-    with open(path, "w") as f:
-        json.dump(figures, f, indent=1)
-        f.write("\n")
+    json_file.write_json(path, figures)

@@ -12,7 +12,6 @@ TOP LiDAR to the 3D box centre.
 """
 
 import argparse
-import json
 import time
 
 import numpy as np
@@ -20,6 +19,7 @@ import numpy as np
 from hum3dil_tf import rig as rig_lib
 from hum3dil_tf.data import schema
 from hum3dil_tf.data.synthetic import generator
+from hum3dil_tf.json_file import write_json
 
 DISTANCE_BINS_M = (2, 5, 10, 15, 20, 30, 45)
 
@@ -90,8 +90,7 @@ def main(argv=None):
         mean = "-" if b["mean_points"] is None else f"{b['mean_points']:.0f}"
         print(f"{b['from_m']:>4}-{b['to_m']:<4}     {b['examples']:>8}   {mean:>11}")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(summary, f, indent=1)
+        write_json(args.json, summary)
 
 
 if __name__ == "__main__":

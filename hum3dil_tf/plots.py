@@ -1,15 +1,18 @@
-"""The paper's analysis figures as PNG files, drawn from plain NumPy arrays.
+"""Every figure of the project as a PNG file, drawn from plain NumPy arrays and lists: the
+paper's analysis figures (evaluation reports), the learning curves (training runs, ablations)
+and the λ × 3D-fraction heat-maps (the sweep).
 
 Each function draws one matplotlib `Figure` (rendered by Agg, no pyplot, no window), writes it
-to `path` and returns the path. Errors are per-example MPJPE in cm (e.g. 100 *
-metrics.per_example_mpjpe(...)); masked or non-finite errors are left out. Keypoints are in
-laser order (hum3dil_tf.keypoints), in metres.
+to `path` (making its folder) and returns the path as a pathlib.Path. Errors are per-example
+MPJPE in cm (e.g. 100 * metrics.per_example_mpjpe(...)); masked or non-finite errors are left
+out. Keypoints are in laser order (hum3dil_tf.keypoints), in metres.
 """
 
 import pathlib
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
 
 from hum3dil_tf import keypoints
 
@@ -18,6 +21,7 @@ PLOT_SIZE_IN = (7.0, 4.5)
 GALLERY_WIDTH_IN = 9.0
 GALLERY_ROW_HEIGHT_IN = 3.2
 CURVE_PANEL_HEIGHT_IN = 2.5
+HEATMAP_CELL_SIZE_IN = 1.2
 FAILURE_THRESHOLD_CM = 15.0
 TRUE_COLOR, PRED_COLOR = "tab:green", "tab:red"
 
@@ -102,9 +106,8 @@ def error_vs_visible_joints(path, error_cm, num_visible):
     return _save(figure, path)
 
 
-def _check_gallery(crops, points_uv_px, points_depth_m, pred_3d, true_3d, true_visibility):
+def _check_skeletons(n, pred_3d, true_3d, true_visibility):
     pred_3d, true_3d = np.asarray(pred_3d, np.float64), np.asarray(true_3d, np.float64)
-    n = len(crops)
     shape = (n, keypoints.NUM_JOINTS, 3)
     for name, value in (("pred_3d", pred_3d), ("true_3d", true_3d)):
         if value.shape != shape:
@@ -113,9 +116,12 @@ def _check_gallery(crops, points_uv_px, points_depth_m, pred_3d, true_3d, true_v
     if true_visibility.shape != shape[:2]:
         raise ValueError(f"true_visibility: expected shape {list(shape[:2])}, "
                          f"got {list(true_visibility.shape)}")
-    if len(points_uv_px) != n or (points_depth_m is not None and len(points_depth_m) != n):
-        raise ValueError(f"points_uv_px, points_depth_m: expected one array per crop ({n})")
-    for i in range(n):
+    return pred_3d, true_3d, true_visibility
+
+
+def _check_images(rows, crops, points_uv_px, points_depth_m):
+    """Checks the crops and points of the examples `rows` (indices into the sequences)."""
+    for i in rows:
         if np.ndim(crops[i]) != 3 or np.shape(crops[i])[-1] != 3:
             raise ValueError(
                 f"crops[{i}]: expected shape [H, W, 3], got {list(np.shape(crops[i]))}")
@@ -125,7 +131,6 @@ def _check_gallery(crops, points_uv_px, points_depth_m, pred_3d, true_3d, true_v
         if points_depth_m is not None and np.shape(points_depth_m[i]) != uv_shape[:1]:
             raise ValueError(f"points_depth_m[{i}]: expected shape [{uv_shape[0]}], "
                              f"got {list(np.shape(points_depth_m[i]))}")
-    return pred_3d, true_3d, true_visibility
 
 
 def _draw_skeleton(axes, joints, present, color, linestyle, label):
@@ -189,9 +194,12 @@ def gallery(path, crops, points_uv_px, pred_3d, true_3d, true_visibility, points
     frame: the 3D view then faces the sensor); true_visibility [N, 14]: only labelled joints of
     the label are drawn. titles: N strings (default "example i").
     """
-    pred_3d, true_3d, true_visibility = _check_gallery(
-        crops, points_uv_px, points_depth_m, pred_3d, true_3d, true_visibility)
-    rows = list(range(len(crops)))
+    n = len(crops)
+    pred_3d, true_3d, true_visibility = _check_skeletons(n, pred_3d, true_3d, true_visibility)
+    if len(points_uv_px) != n or (points_depth_m is not None and len(points_depth_m) != n):
+        raise ValueError(f"points_uv_px, points_depth_m: expected one array per crop ({n})")
+    rows = list(range(n))
+    _check_images(rows, crops, points_uv_px, points_depth_m)
     titles = [f"example {i}" for i in rows] if titles is None else list(titles)
     if len(titles) != len(rows):
         raise ValueError(f"titles: expected {len(rows)} strings, got {len(titles)}")
@@ -205,32 +213,47 @@ def gallery(path, crops, points_uv_px, pred_3d, true_3d, true_visibility, points
     return _save(figure, path)
 
 
+def failure_rows(error_cm, threshold_cm=FAILURE_THRESHOLD_CM, max_rows=8):
+    """(rows, num_above): the indices of the examples failure_gallery draws (MPJPE above
+    threshold_cm, worst first, at most max_rows) and how many are above the threshold.
+
+    error_cm [N] (masked or NaN: not a failure)."""
+    error_cm = np.ma.asarray(error_cm, np.float64)
+    if error_cm.ndim != 1:
+        raise ValueError(f"error_cm: expected shape [N], got {list(error_cm.shape)}")
+    errors = error_cm.filled(-np.inf)
+    above = np.flatnonzero(errors > threshold_cm)
+    return above[np.argsort(-errors[above])][:max_rows], len(above)
+
+
 def failure_gallery(path, error_cm, crops, points_uv_px, pred_3d, true_3d, true_visibility,
                     points_depth_m=None, titles=None, threshold_cm=FAILURE_THRESHOLD_CM,
                     max_rows=8):
     """The worst examples with MPJPE above threshold_cm, worst first, at most max_rows rows.
 
-    error_cm [N]; the other arguments as `gallery` (crops and points may be any sequences
-    indexable by example, so they can load lazily). When no example is above the threshold,
-    the figure says so.
+    error_cm [N]; pred_3d, true_3d, true_visibility and titles as `gallery`, for all N
+    examples. crops, points_uv_px and points_depth_m are read only at the drawn rows
+    (failure_rows), so any mapping from example index holding those rows will do (e.g. a
+    dict of the few examples read back from a split). When no example is above the
+    threshold, the figure says so.
     """
     error_cm = np.ma.asarray(error_cm, np.float64)
-    if error_cm.shape != (len(crops),):
-        raise ValueError(f"error_cm: expected shape [{len(crops)}], got {list(error_cm.shape)}")
-    pred_3d, true_3d, true_visibility = _check_gallery(
-        crops, points_uv_px, points_depth_m, pred_3d, true_3d, true_visibility)
+    rows, num_above = failure_rows(error_cm, threshold_cm, max_rows)
+    n = len(error_cm)
+    pred_3d, true_3d, true_visibility = _check_skeletons(n, pred_3d, true_3d, true_visibility)
+    _check_images(rows, crops, points_uv_px, points_depth_m)
     errors = error_cm.filled(-np.inf)
-    above = np.flatnonzero(errors > threshold_cm)
-    rows = above[np.argsort(-errors[above])][:max_rows]
-    names = [f"example {i}" for i in range(len(crops))] if titles is None else list(titles)
+    names = [f"example {i}" for i in range(n)] if titles is None else list(titles)
+    if len(names) != n:
+        raise ValueError(f"titles: expected {n} strings, got {len(names)}")
     row_titles = [f"{names[i]}\nMPJPE {errors[i]:.1f} cm" for i in rows]
     figure = Figure(figsize=(GALLERY_WIDTH_IN, GALLERY_ROW_HEIGHT_IN * max(len(rows), 1)),
                     layout="constrained")
     if not len(rows):
         _message(figure.add_subplot(),
-                 f"No example with MPJPE above {threshold_cm:g} cm (of {len(crops)})")
+                 f"No example with MPJPE above {threshold_cm:g} cm (of {n})")
         return _save(figure, path)
-    figure.suptitle(f"{len(above)} of {len(crops)} examples have MPJPE above "
+    figure.suptitle(f"{num_above} of {n} examples have MPJPE above "
                     f"{threshold_cm:g} cm; the worst {len(rows)} shown")
     _draw_gallery(figure, rows, crops, points_uv_px, points_depth_m, pred_3d, true_3d,
                   true_visibility, row_titles)
@@ -261,4 +284,56 @@ def learning_curves(path, panels, x_label="epoch"):
         if series:
             axes.legend(fontsize=8)
     axes_list[-1].set_xlabel(x_label)
+    return _save(figure, path)
+
+
+def training_curves(path, history, monitor):
+    """A training run's learning curves (learning_curves): the train and val loss, and the
+    validation metric `monitor` (MPJPE 3D, cm), against the 1-based epoch.
+
+    history: the rows of the run's history.csv (dicts with "epoch", 0-based); a loss panel
+    series is drawn only when every row has it.
+    """
+    epochs = [row["epoch"] + 1 for row in history]
+    panels = {"loss": {name: list(zip(epochs, [row[key] for row in history]))
+                       for name, key in (("train", "loss"), ("val", "val_loss"))
+                       if all(key in row for row in history)},
+              "MPJPE 3D (cm)": {"val": [(e, row[monitor]) for e, row in zip(epochs, history)
+                                        if monitor in row]}}
+    return learning_curves(path, panels)
+
+
+def error_heatmaps(path, lambdas, fracs_3d, panels):
+    """Heatmaps over λ (rows) × 3D fraction (columns), one panel each, cells annotated (the
+    paper's Figure 4, left).
+
+    lambdas [R], fracs_3d [C]; panels {title: [R, C] errors} (NaN cells are left blank).
+    The lowest cell of each panel is outlined.
+    """
+    shape = (len(lambdas), len(fracs_3d))
+    grids = {title: np.asarray(grid, np.float64) for title, grid in panels.items()}
+    for title, grid in grids.items():
+        if grid.shape != shape:
+            raise ValueError(f"panels[{title!r}]: expected shape {list(shape)}, "
+                             f"got {list(grid.shape)}")
+    width_in = max(3.0, HEATMAP_CELL_SIZE_IN * shape[1] + 2.0)
+    figure = Figure(figsize=(width_in * len(grids), HEATMAP_CELL_SIZE_IN * shape[0] + 1.8),
+                    layout="constrained")
+    for axes, (title, grid) in zip(np.atleast_1d(figure.subplots(1, len(grids))), grids.items()):
+        image = axes.imshow(np.ma.masked_invalid(grid), cmap="viridis_r", aspect="auto")
+        figure.colorbar(image, ax=axes)
+        for (row, column), value in np.ndenumerate(grid):
+            if np.isfinite(value):  # dark text on the light (low) end of viridis_r
+                color = "black" if image.norm(value) < 0.5 else "white"
+                axes.text(column, row, f"{value:.2f}", ha="center", va="center", color=color,
+                          fontsize=9)
+        if np.isfinite(grid).any():
+            row, column = np.unravel_index(np.nanargmin(grid), shape)
+            axes.add_patch(Rectangle((column - 0.5, row - 0.5), 1, 1, fill=False,
+                                     edgecolor="red", linewidth=2))
+        axes.set_xticks(range(shape[1]), [f"{f:g}" for f in fracs_3d])
+        axes.set_yticks(range(shape[0]), [f"{lam:g}" for lam in lambdas])
+        axes.set_xlabel("fraction of 3D-labelled examples per batch")
+        axes.set_ylabel("λ (weight of the 2D loss)")
+        axes.set_title(title)
     return _save(figure, path)

@@ -220,13 +220,8 @@ def train(model_config, train_config, data_dir, run_dir, resume=False, strategy_
 
 
 def _draw_learning_curve(run, history):
-    epochs = [row["epoch"] + 1 for row in history]
-    panels = {"loss": {name: list(zip(epochs, [row[key] for row in history]))
-                       for name, key in (("train", "loss"), ("val", "val_loss"))
-                       if all(key in row for row in history)},
-              "MPJPE 3D (cm)": {"val": [(e, row[MONITOR]) for e, row in zip(epochs, history)
-                                        if MONITOR in row]}}
-    atomic_write(run.learning_curve_path, lambda path: plots.learning_curves(path, panels))
+    atomic_write(run.learning_curve_path,
+                 lambda path: plots.training_curves(path, history, MONITOR))
 
 
 DEFAULT_DATA_DIR = os.path.join("data", "synthetic")

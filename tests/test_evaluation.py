@@ -1,23 +1,20 @@
-"""eval.py and hum3dil_tf.evaluation: table, JSON, predictions, report, records read of those
-declared, clear errors."""
+"""eval.py, hum3dil_tf.evaluation and hum3dil_tf.report: table, JSON, predictions, report,
+records read of those declared, clear errors. eval.py runs in this process (main(argv));
+tests/test_main_job.py runs it as a user does."""
 
 import json
 import os
 import shutil
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 import eval as eval_cli
 from conftest import tiny_model_config
-from hum3dil_tf import evaluation, geometry, training
+from hum3dil_tf import evaluation, geometry, report, training
 from hum3dil_tf.config import TrainConfig
 from hum3dil_tf.data import schema
 from hum3dil_tf.run import Run, load_model
-
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 @pytest.fixture(scope="module")
@@ -28,17 +25,25 @@ def run_dir(synthetic_data, tmp_path_factory):
     return run
 
 
-def _eval(*args):
-    return subprocess.run([sys.executable, os.path.join(REPO, "eval.py"), *args],
-                          capture_output=True, text=True, cwd=REPO, timeout=600)
+def _eval_in_process(capsys, *args):
+    """(exit status, stdout, stderr lines) of eval.py's main."""
+    try:
+        eval_cli.main(list(args))
+        status = 0
+    except SystemExit as done:
+        status = done.code
+    out, err = capsys.readouterr()
+    return status, out, err.splitlines()
 
 
-def test_eval_cli_writes_table_json_predictions_and_report(run_dir, synthetic_data, tmp_path):
+def test_eval_cli_writes_table_json_predictions_and_report(run_dir, synthetic_data, tmp_path,
+                                                           capsys):
     metrics_path, npz_path = tmp_path / "m.json", tmp_path / "p.npz"
-    done = _eval("--split", "test", "--run", run_dir, "--json", str(metrics_path),
-                 "--predictions", str(npz_path), "--out", str(tmp_path / "report"))
-    assert done.returncode == 0, done.stderr[-3000:]
-    assert "MPJPE 3D" in done.stdout and "OKS AP 3D" in done.stdout
+    status, out, err = _eval_in_process(
+        capsys, "--split", "test", "--run", run_dir, "--json", str(metrics_path),
+        "--predictions", str(npz_path), "--out", str(tmp_path / "report"))
+    assert status == 0, err[-20:]
+    assert "MPJPE 3D" in out and "OKS AP 3D" in out
     summary = json.loads(metrics_path.read_text())
     for key in ("mpjpe_3d_cm", "mpjpe_2d_px", "pck_3d", "oks_ap_3d", "per_joint_mpjpe_3d_cm",
                 "num_examples", "num_joints_3d"):
@@ -48,8 +53,9 @@ def test_eval_cli_writes_table_json_predictions_and_report(run_dir, synthetic_da
                                   "read": summary["num_examples"], "skipped": 0,
                                   "damaged_shards": []}
     assert f"test: read {summary['num_examples']} of {summary['num_examples']} records " \
-           "declared in dataset.json" in done.stdout
+           "declared in dataset.json" in out
     predictions = np.load(npz_path)
+    assert sorted(predictions) == sorted(evaluation.PREDICTION_KEYS)
     n = summary["num_examples"]
     assert n > 0 and predictions["keypoints_3d_pred"].shape == (n, 14, 3)
     assert predictions["keypoints_2d_pred"].shape == (n, 14, 2)
@@ -71,6 +77,25 @@ def test_labels_in_vehicle_frame_match_the_records(run_dir, synthetic_data):
     again = geometry.box_to_vehicle(back, predictions["box_3d"]).numpy()
     np.testing.assert_allclose(again, predictions["keypoints_3d"], atol=1e-4)
     assert len(set(predictions["id"])) == len(predictions["id"])
+    assert sorted(predictions) == sorted(evaluation.PREDICTION_KEYS)  # no crops, no points
+
+
+def test_split_reader_reads_back_the_examples_asked_for(run_dir, synthetic_data):
+    config = load_model(Run(run_dir).best_path).config
+    n = len(evaluation.mean_pose_baseline(synthetic_data, "val", config)["id"])
+    read = report.split_reader(synthetic_data, "val", config, batch_size=3)
+    examples = read([n - 1, 0, n - 1])
+    assert sorted(examples) == [0, n - 1]
+    one = report.split_reader(synthetic_data, "val", config, batch_size=n)([n - 1])
+    for array, again in zip(examples[n - 1], one[n - 1]):  # whatever the batch size
+        np.testing.assert_array_equal(array, again)
+    crop, points_px, depth_m = examples[0]
+    assert crop.dtype == np.uint8 and crop.shape == (config.crop_height_px,
+                                                     config.crop_width_px, 3)
+    assert points_px.shape == (len(depth_m), 2) and np.isfinite(points_px).all()
+    assert read([]) == {}
+    with pytest.raises(IndexError, match=f"no example at \\[{n}\\]"):
+        read([n])
 
 
 def test_mean_pose_baseline_places_one_pose_in_every_box(synthetic_data):
@@ -82,31 +107,19 @@ def test_mean_pose_baseline_places_one_pose_in_every_box(synthetic_data):
     assert 0 < summary["mpjpe_3d_cm"] < 100
 
 
-def _eval_in_process(capsys, *args):
-    """(exit status, stdout, stderr lines) of eval.py's main."""
-    try:
-        eval_cli.main(list(args))
-        status = 0
-    except SystemExit as done:
-        status = done.code
-    out, err = capsys.readouterr()
-    return status, out, err.splitlines()
-
-
-def test_clear_errors(run_dir, synthetic_data, tmp_path):
-    done = _eval("--checkpoint", str(tmp_path / "missing.keras"), "--data", synthetic_data)
-    assert done.returncode == 2 and "no such file" in done.stderr
-    assert "Traceback" not in done.stderr
+def test_clear_errors(run_dir, synthetic_data, tmp_path, capsys):
+    status, _, err = _eval_in_process(capsys, "--checkpoint", str(tmp_path / "missing.keras"),
+                                      "--data", synthetic_data)
+    assert status == 2 and "no such file" in err[-1]  # argparse: the usage, then the error
     (tmp_path / "empty" / "test").mkdir(parents=True)
     (tmp_path / "empty" / "dataset.json").write_text("{}")
-    done = _eval("--run", run_dir, "--data", str(tmp_path / "empty"))
-    assert done.returncode == 2 and "no *.tfrecord" in done.stderr
-    assert "Traceback" not in done.stderr
+    status, _, err = _eval_in_process(capsys, "--run", run_dir, "--data", str(tmp_path / "empty"))
+    assert status == 2 and len(err) == 1 and "no *.tfrecord" in err[0]
     foreign = tmp_path / "foreign.keras"
     foreign.write_bytes(b"not a keras file")
-    done = _eval("--checkpoint", str(foreign), "--data", synthetic_data)
-    assert done.returncode == 2 and "cannot load it as a .keras model" in done.stderr
-    assert "Traceback" not in done.stderr
+    status, _, err = _eval_in_process(capsys, "--checkpoint", str(foreign), "--data",
+                                      synthetic_data)
+    assert status == 2 and len(err) == 1 and "cannot load it as a .keras model" in err[0]
 
 
 @pytest.mark.parametrize("flags, message", [

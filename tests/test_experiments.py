@@ -1,4 +1,5 @@
-"""hum3dil_tf.experiments: one experiment end to end, the ablation and sweep CLIs, the heatmap.
+"""hum3dil_tf.experiments: one experiment end to end, the ablation and sweep CLIs (the heat-map
+itself: tests/test_plots.py).
 
 Training a model costs tens of seconds of graph tracing on a CPU, so one test trains and
 evaluates a real (tiny) experiment, and the CLI tests replace run_experiment by a recorder
@@ -160,15 +161,6 @@ def test_set_overrides_model_config_fields_of_every_variant(recorded, synthetic_
     no_rgb, full = recorded
     assert (full["model"].fourier_sigma, full["model"].use_depth) == (10.0, False)
     assert no_rgb["model"] == dataclasses.replace(full["model"], use_rgb=False)
-
-
-def test_heatmap_checks_shapes_and_leaves_missing_cells_blank(tmp_path):
-    grid = np.array([[3.0, np.nan, 2.0], [1.0, 4.0, 5.0]])
-    path = sweep.error_heatmaps(str(tmp_path / "a" / "map.png"), [0, 0.1], [0.1, 0.25, 0.5],
-                                {"3D": grid})
-    assert matplotlib.image.imread(path).shape[1] > 100
-    with pytest.raises(ValueError, match=r"panels\['3D'\]: expected shape \[3, 2\]"):
-        sweep.error_heatmaps(str(tmp_path / "b.png"), [0, 0.1, 1], [0.1, 0.5], {"3D": grid})
 
 
 @pytest.mark.parametrize("argv, message", [

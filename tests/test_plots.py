@@ -147,3 +147,40 @@ def test_learning_curves_one_panel_per_metric(tmp_path):
     _read_png(path, (2 * plots.CURVE_PANEL_HEIGHT_IN, plots.PLOT_SIZE_IN[0]))
     with pytest.raises(ValueError, match="loss"):
         plots.learning_curves(tmp_path / "bad.png", {"loss": {"train": [(1, 2, 3)]}})
+
+
+def test_failure_gallery_reads_only_the_rows_it_draws(tmp_path):
+    errors_cm = np.array([4.0, 30.0, 12.0, 16.0, 50.0])
+    crops, uv, depth, pred, true, vis = _fake_examples(5, noise_cm=errors_cm)
+    rows, num_above = plots.failure_rows(errors_cm, max_rows=2)
+    assert rows.tolist() == [4, 1] and num_above == 3
+    full = plots.failure_gallery(tmp_path / "full.png", errors_cm, crops, uv, pred, true, vis,
+                                 points_depth_m=depth, max_rows=2)
+    # Only the drawn examples' images and points: the same figure.
+    few = plots.failure_gallery(tmp_path / "few.png", errors_cm, {i: crops[i] for i in rows},
+                                {i: uv[i] for i in rows}, pred, true, vis,
+                                points_depth_m={i: depth[i] for i in rows}, max_rows=2)
+    assert full.read_bytes() == few.read_bytes()
+    with pytest.raises(ValueError, match="pred_3d"):
+        plots.failure_gallery("unused.png", errors_cm[:4], crops, uv, pred, true, vis)
+
+
+def test_training_curves_of_a_run_history(tmp_path):
+    history = [{"epoch": e, "loss": 1 / (e + 1), "val_loss": 1.2 / (e + 1),
+                "val_mpjpe_3d_cm": 20.0 - e} for e in range(4)]
+    path = plots.training_curves(tmp_path / "curve.png", history, "val_mpjpe_3d_cm")
+    _read_png(path, (2 * plots.CURVE_PANEL_HEIGHT_IN, plots.PLOT_SIZE_IN[0]))
+    # A history without val_loss in every row draws the train loss alone: another figure.
+    del history[0]["val_loss"]
+    other = plots.training_curves(tmp_path / "other.png", history, "val_mpjpe_3d_cm")
+    assert other.read_bytes() != path.read_bytes()
+
+
+def test_heatmap_checks_shapes_and_leaves_missing_cells_blank(tmp_path):
+    grid = np.array([[3.0, np.nan, 2.0], [1.0, 4.0, 5.0]])
+    path = plots.error_heatmaps(tmp_path / "a" / "map.png", [0, 0.1], [0.1, 0.25, 0.5],
+                                {"3D": grid})
+    width_in = max(3.0, plots.HEATMAP_CELL_SIZE_IN * 3 + 2.0)
+    _read_png(path, (plots.HEATMAP_CELL_SIZE_IN * 2 + 1.8, width_in))
+    with pytest.raises(ValueError, match=r"panels\['3D'\]: expected shape \[3, 2\]"):
+        plots.error_heatmaps(tmp_path / "b.png", [0, 0.1, 1], [0.1, 0.5], {"3D": grid})

@@ -18,6 +18,8 @@ import os
 import numpy as np
 import tensorflow as tf
 
+from hum3dil_tf.json_file import write_json
+
 # name -> (dtype, fixed length; None: variable length, N*3 values for lidar/points)
 FLOAT, INT, BYTES = "float", "int64", "bytes"
 FEATURES = {
@@ -167,9 +169,8 @@ def split_files(root, split):
 
 def write_dataset_info(root, info):
     """Writes root/dataset.json (source, counts per split, seed, ...) with the schema version."""
-    info = dict(info, schema_version=SCHEMA_VERSION)
-    with tf.io.gfile.GFile(os.path.join(root, "dataset.json"), "w") as f:
-        json.dump(info, f, indent=1, sort_keys=True)
+    write_json(os.path.join(root, "dataset.json"), dict(info, schema_version=SCHEMA_VERSION),
+               sort_keys=True)
 
 
 class DatasetError(ValueError):

@@ -9,9 +9,9 @@ import dataclasses
 import os
 
 from hum3dil_tf import plots
-from hum3dil_tf.evaluation import write_json
 from hum3dil_tf.experiments import report
 from hum3dil_tf.experiments.experiment import describe_budget, mean_pose_record, run_experiment
+from hum3dil_tf.json_file import write_json
 from hum3dil_tf.run import Run
 
 

@@ -17,6 +17,7 @@ import keras
 
 from hum3dil_tf import evaluation, training
 from hum3dil_tf.data import pipeline
+from hum3dil_tf.json_file import write_json
 from hum3dil_tf.model import build_model
 from hum3dil_tf.run import Run
 
@@ -61,7 +62,7 @@ def run_experiment(model_config, train_config, data_dir, run_dir, verbose=2):
     for split in SPLITS:
         summary = evaluation.summarize(evaluation.predict_split(model, data_dir, split))
         record[split] = {key: summary[key] for key in METRIC_KEYS}
-    evaluation.write_json(path, record)
+    write_json(path, record)
     return record
 
 

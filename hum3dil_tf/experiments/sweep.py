@@ -1,22 +1,19 @@
 """The paper's Figure 4, left: validation error over λ (the 2D loss weight) × the 3D fraction.
 
 Every cell of the grid trains the same model under the same budget with its own lambda_2d and
-frac_3d (the share of 3D-labelled examples in each batch).
+frac_3d (the share of 3D-labelled examples in each batch). The heat-map is
+hum3dil_tf.plots.error_heatmaps.
 """
 
 import dataclasses
 import os
 
 import numpy as np
-from matplotlib.figure import Figure
-from matplotlib.patches import Rectangle
 
-from hum3dil_tf.evaluation import write_json
+from hum3dil_tf import plots
 from hum3dil_tf.experiments import report
 from hum3dil_tf.experiments.experiment import describe_budget, run_experiment
-from hum3dil_tf.plots import DPI
-
-CELL_SIZE_IN = 1.2
+from hum3dil_tf.json_file import write_json
 
 
 def cell_name(lambda_2d, frac_3d):
@@ -54,48 +51,11 @@ def metric_grid(results, split, key):
                      for row in results["cells"]], np.float64)
 
 
-def error_heatmaps(path, lambdas, fracs_3d, panels):
-    """Heatmaps over λ (rows) × 3D fraction (columns), one panel each, cells annotated.
-
-    lambdas [R], fracs_3d [C]; panels {title: [R, C] errors} (NaN cells are left blank).
-    The lowest cell of each panel is outlined.
-    """
-    shape = (len(lambdas), len(fracs_3d))
-    grids = {title: np.asarray(grid, np.float64) for title, grid in panels.items()}
-    for title, grid in grids.items():
-        if grid.shape != shape:
-            raise ValueError(f"panels[{title!r}]: expected shape {list(shape)}, "
-                             f"got {list(grid.shape)}")
-    width_in = max(3.0, CELL_SIZE_IN * shape[1] + 2.0)
-    figure = Figure(figsize=(width_in * len(grids), CELL_SIZE_IN * shape[0] + 1.8),
-                    layout="constrained")
-    for axes, (title, grid) in zip(np.atleast_1d(figure.subplots(1, len(grids))), grids.items()):
-        image = axes.imshow(np.ma.masked_invalid(grid), cmap="viridis_r", aspect="auto")
-        figure.colorbar(image, ax=axes)
-        for (row, column), value in np.ndenumerate(grid):
-            if np.isfinite(value):  # dark text on the light (low) end of viridis_r
-                color = "black" if image.norm(value) < 0.5 else "white"
-                axes.text(column, row, f"{value:.2f}", ha="center", va="center", color=color,
-                          fontsize=9)
-        if np.isfinite(grid).any():
-            row, column = np.unravel_index(np.nanargmin(grid), shape)
-            axes.add_patch(Rectangle((column - 0.5, row - 0.5), 1, 1, fill=False,
-                                     edgecolor="red", linewidth=2))
-        axes.set_xticks(range(shape[1]), [f"{f:g}" for f in fracs_3d])
-        axes.set_yticks(range(shape[0]), [f"{lam:g}" for lam in lambdas])
-        axes.set_xlabel("fraction of 3D-labelled examples per batch")
-        axes.set_ylabel("λ (weight of the 2D loss)")
-        axes.set_title(title)
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    figure.savefig(path, dpi=DPI)
-    return path
-
-
 def write_sweep(out_dir, results, data_dir, preset):
     """out_dir/sweep.md, sweep.json and sweep.png (val MPJPE 3D and 2D); returns the paths."""
     os.makedirs(out_dir, exist_ok=True)
     lambdas, fracs = results["lambdas"], results["fracs_3d"]
-    png_path = error_heatmaps(os.path.join(out_dir, "sweep.png"), lambdas, fracs, {
+    png_path = plots.error_heatmaps(os.path.join(out_dir, "sweep.png"), lambdas, fracs, {
         "val MPJPE 3D (cm)": metric_grid(results, "val", "mpjpe_3d_cm"),
         "val MPJPE 2D (px)": metric_grid(results, "val", "mpjpe_2d_px")})
     header = ["λ", "3D fraction", "val 3D (cm)", "val 2D (px)", "test 3D (cm)", "test 2D (px)",

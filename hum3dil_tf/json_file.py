@@ -1,0 +1,21 @@
+"""The project's one JSON writer: metrics, experiment records, dataset.json, benchmark figures.
+
+Every JSON file the project writes has the same form: UTF-8, one-space indentation, keys in
+insertion order unless sorted, no trailing newline.
+"""
+
+import json
+
+
+def write_json(path, value, sort_keys=False):
+    """Writes value (JSON-compatible) to path: a local path, or a URL that tf.io.gfile opens
+    (gs://...). The caller makes the folder."""
+    text = json.dumps(value, indent=1, sort_keys=sort_keys)
+    if "://" in str(path):
+        import tensorflow as tf  # only for remote paths
+
+        with tf.io.gfile.GFile(str(path), "w") as f:
+            f.write(text)
+        return
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(text)

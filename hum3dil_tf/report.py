@@ -1,0 +1,140 @@
+"""The evaluation report: report.md with the paper's analysis figures (hum3dil_tf.plots).
+
+`write_report` takes the arrays of evaluation.predict_split (or mean_pose_baseline) and the
+summary of evaluation.summarize. The galleries show a few examples' crops and LiDAR points,
+which the predictions do not hold: `split_reader` reads those examples back, by index, from
+the split they were predicted on.
+"""
+
+import os
+
+import numpy as np
+
+from hum3dil_tf import camera, geometry, metrics, plots
+from hum3dil_tf.data import pipeline
+from hum3dil_tf.rig import load_rig
+
+CM_PER_M = 100.0
+GALLERY_ROWS = 6
+
+
+def format_table(summary):
+    """The metrics as a plain-text table."""
+    def number(value, unit=""):
+        return "n/a" if value is None else f"{value:.2f}{unit}"
+
+    rows = [("examples", str(summary["num_examples"])),
+            ("labelled 3D joints", str(summary["num_joints_3d"])),
+            ("labelled 2D joints", str(summary["num_joints_2d"])),
+            ("MPJPE 3D", number(summary["mpjpe_3d_cm"], " cm")),
+            ("MPJPE 2D", number(summary["mpjpe_2d_px"], " px")),
+            ("PEM 3D", number(summary["pem_3d_cm"], " cm")),
+            ("OKS AP 3D", number(summary["oks_ap_3d"]))]
+    for threshold, value in (summary["pck_3d"] or {}).items():
+        rows.append((f"PCK 3D @ {threshold}", number(value)))
+    width = max(len(name) for name, _ in rows)
+    return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
+
+
+def split_reader(data_dir, split, config, batch_size=32):
+    """A function of example indices (positions in one ordered pass of the split, as in
+    predict_split) returning {index: (crop [H, W, 3] uint8, points_crop_px [P, 2],
+    points_depth_m [P])}: the resized model input and its sampled LiDAR points projected
+    into it. It reads the split up to the last index asked for and keeps only those
+    examples."""
+    def read(indices):
+        wanted = sorted({int(i) for i in indices})
+        found = {}
+        start = 0
+        batches = pipeline.build_dataset(data_dir, split, config, batch_size, training=False)
+        for x, _ in batches if wanted else ():
+            size = int(x["box_3d"].shape[0])
+            rows = [i - start for i in wanted if start <= i < start + size]
+            if rows:
+                crops, points, depths = _crops_and_points(x, config)
+                for row in rows:
+                    found[start + row] = (crops[row], points[row], depths[row])
+            start += size
+            if start > wanted[-1]:
+                break
+        missing = [i for i in wanted if i not in found]
+        if missing:
+            raise IndexError(f"{data_dir}/{split}: no example at {missing} "
+                             f"(the split holds {start})")
+        return found
+    return read
+
+
+def _crops_and_points(x, config):
+    """The batch's crops (uint8) and its real points that land in the image, in crop pixels
+    and depth (m)."""
+    uv_px, depth_m, valid = camera.project_points(
+        geometry.box_to_vehicle(x["points_box"], x["box_3d"]),
+        {key: x[key] for key in camera.CALIBRATION_KEYS},
+        {key: x[key] for key in camera.IMAGE_METADATA_KEYS})
+    crop_px = camera.image_to_crop_px(uv_px, x["crop_box"], config.crop_width_px,
+                                      config.crop_height_px).numpy()
+    shown = (x["points_mask"] > 0) & valid
+    points_crop_px = np.where(shown[..., None], crop_px, np.nan)
+    points_depth_m = np.where(shown, depth_m, np.nan)
+    crops = np.round(x["image"].numpy() * 255).astype(np.uint8)
+    return (crops, [pts[np.isfinite(pts[:, 0])] for pts in points_crop_px],
+            [d[np.isfinite(d)] for d in points_depth_m])
+
+
+def write_report(out_dir, predictions, summary, title, examples=None):
+    """Figures (PNG) and report.md in out_dir; returns the report's path.
+
+    predictions: the arrays of evaluation.predict_split; summary: evaluation.summarize's.
+    examples: a split_reader of the split predicted, for the qualitative and failure
+    galleries (None: no gallery, e.g. for the mean-pose baseline).
+    """
+    os.makedirs(out_dir, exist_ok=True)
+    p = predictions
+    error_cm = CM_PER_M * metrics.per_example_mpjpe(
+        p["keypoints_3d_pred"], p["keypoints_3d"], p["keypoints_3d_visibility"])
+    labelled = ~np.ma.getmaskarray(error_cm)
+    lidar_origin_m = load_rig()["lasers"]["TOP"]["extrinsic"][:3, 3]
+    distance_m = np.linalg.norm(p["box_3d"][:, :3] - lidar_origin_m, axis=-1)
+    num_visible = (p["keypoints_3d_visibility"] == 2).sum(-1)
+    figures = {}
+    if labelled.any():
+        figures["error vs distance"] = plots.error_vs_distance(
+            os.path.join(out_dir, "error_vs_distance.png"), error_cm[labelled],
+            distance_m[labelled])
+        figures["error vs visible joints"] = plots.error_vs_visible_joints(
+            os.path.join(out_dir, "error_vs_visible_joints.png"), error_cm[labelled],
+            num_visible[labelled])
+    if examples is not None:
+        figures.update(_galleries(out_dir, p, error_cm, labelled, examples))
+    lines = [f"# {title}", "", "```", format_table(summary), "```", "",
+             "Per-joint MPJPE 3D (cm):", ""]
+    lines += [f"- {name}: {'n/a' if cm is None else f'{cm:.2f}'}"
+              for name, cm in summary["per_joint_mpjpe_3d_cm"].items()]
+    for caption, path in figures.items():
+        lines += ["", f"## {caption}", "", f"![{caption}]({os.path.basename(path)})"]
+    path = os.path.join(out_dir, "report.md")
+    with open(path, "w") as f:
+        f.write("\n".join(lines) + "\n")
+    return path
+
+
+def _galleries(out_dir, p, error_cm, labelled, examples):
+    """The qualitative and the failure-case galleries: {caption: PNG path}. Reads back only
+    the examples they show."""
+    rows = np.flatnonzero(labelled)[:GALLERY_ROWS]
+    failures, _ = plots.failure_rows(error_cm)
+    shown = examples(sorted(set(rows.tolist()) | set(failures.tolist())))
+    crops = {i: crop for i, (crop, _, _) in shown.items()}
+    points = {i: uv for i, (_, uv, _) in shown.items()}
+    depths = {i: depth for i, (_, _, depth) in shown.items()}
+    figures = {"qualitative": plots.gallery(
+        os.path.join(out_dir, "gallery.png"), [crops[i] for i in rows], [points[i] for i in rows],
+        p["keypoints_3d_pred"][rows], p["keypoints_3d"][rows],
+        p["keypoints_3d_visibility"][rows], points_depth_m=[depths[i] for i in rows],
+        titles=[str(p["id"][i]) for i in rows])}
+    figures["failures (> 15 cm)"] = plots.failure_gallery(
+        os.path.join(out_dir, "failures.png"), error_cm, crops, points,
+        p["keypoints_3d_pred"], p["keypoints_3d"], p["keypoints_3d_visibility"],
+        points_depth_m=depths, titles=[str(i) for i in p["id"]])
+    return figures
