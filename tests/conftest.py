@@ -1,21 +1,11 @@
-"""Shared test set-up: quiet TensorFlow, fixed seeds, the path to ../shared."""
+"""The tests' one fixtures module: quiet TensorFlow, the tiny synthetic dataset and the tiny
+model configs every test module builds on (`from conftest import tiny_model_config`)."""
 
 import os
-import pathlib
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 import pytest  # noqa: E402
-
-SHARED = pathlib.Path(__file__).resolve().parents[2] / "shared"
-
-
-@pytest.fixture
-def shared_dir():
-    """../shared beside the checkout; skips the test when it is absent (users' machines)."""
-    if not SHARED.is_dir():
-        pytest.skip("../shared is absent: it exists beside the checkout in development and CI only")
-    return SHARED
 
 
 @pytest.fixture(scope="session")
@@ -43,3 +33,13 @@ def tiny_model_config(**overrides):
                   mlp_dim=32)
     fields.update(overrides)
     return dataclasses.replace(get_preset("small"), **fields)
+
+
+def smallest_model_config(**overrides):
+    """tiny_model_config at a quarter of its crop and half its points: for the tests that
+    export, serve and compare a model many times (tests/test_export.py,
+    tests/test_serve_client.py)."""
+    fields = dict(crop_height_px=16, crop_width_px=8, max_points=32, feature_dim=4,
+                  mlp_dim=16)
+    fields.update(overrides)
+    return tiny_model_config(**fields)

@@ -2,7 +2,6 @@
 model, preprocessing, bad requests, atomic versions (a killed export included), the CLI's
 errors, ONNX Runtime against TensorFlow."""
 
-import dataclasses
 import importlib.util
 import json
 import os
@@ -18,15 +17,12 @@ import onnxruntime
 import pytest
 import tensorflow as tf
 
+from conftest import smallest_model_config
 from hum3dil_tf import export, geometry, serve
-from hum3dil_tf.config import get_preset
 from hum3dil_tf.data.pipeline import resize_crop
 from hum3dil_tf.model import build_model
 
-TINY = dataclasses.replace(
-    get_preset("small"), crop_height_px=16, crop_width_px=8, max_points=32,
-    unet_filters=(4, 8), feature_dim=4, fourier_dim=8, embed_dim=16, num_layers=1,
-    num_heads=2, mlp_dim=16)
+TINY = smallest_model_config()
 FEW, MANY = 7, TINY.max_points + 9  # point counts below and above max_points
 CROP_PX = (40, 20)  # crops larger than the model's, so resizing is exercised
 # keypoints_2d in pixels: near 1000 px one float32 step is 6e-5 to 1.2e-4 px, so pixels are

@@ -1,8 +1,11 @@
-"""The HUM3DIL layers on tiny inputs: behaviour, shapes, weight counts, config round trips."""
+"""The HUM3DIL layers on tiny inputs: behaviour, and (tests/layer_testing.run_layer_test) shapes,
+weight counts, config and .keras round trips."""
 
 import numpy as np
 import pytest
 import tensorflow as tf
+
+from layer_testing import run_layer_test
 
 from hum3dil_tf.layers import (DepthMap, JointHead, PixelSampling, PointTokens,
                                RandomFourierFeatures, TransformerEncoder,
@@ -211,13 +214,55 @@ def test_an_untrained_head_predicts_its_pose_prior():
                                np.broadcast_to(prior, (2, 14, 3)), atol=0.02)
 
 
-@pytest.mark.parametrize("layer", [
-    DepthMap(height_px=8, width_px=4), PixelSampling(), JointHead(),
-    RandomFourierFeatures(output_dim=6, sigma=2.0, seed=1),
-    PointTokens(fourier_dim=6, fourier_sigma=2.0, use_rff=False, seed=1),
-    TransformerEncoderLayer(embed_dim=8, num_heads=2, mlp_dim=16, dropout=0.1),
-    TransformerEncoder(embed_dim=8, num_joints=14, num_layers=1, num_heads=2, mlp_dim=16),
-    UNet(filters=(4, 8), output_dim=3)], ids=lambda layer: type(layer).__name__)
-def test_config_round_trip(layer):
-    config = layer.get_config()
-    assert type(layer).from_config(config).get_config() == config
+_MASK = np.array([[1, 1, 0, 1, 1, 1], [1, 0, 1, 1, 1, 1]], "float32")  # [2, 6] points
+
+
+def _positive(*shape, scale=1.0):
+    return np.abs(RNG.normal(size=shape)).astype("float32") * scale
+
+
+def _camera_inputs():
+    """intrinsic [2, 9], image size [2, 2] (px), pixel features [2, 6, 4], points [2, 6, 3]."""
+    return (_positive(2, 9), _positive(2, 2, scale=1000.0), _floats(2, 6, 4).numpy(),
+            _floats(2, 6, 3).numpy(), _MASK)
+
+
+# (layer, init kwargs, inputs, output shape, trainable weights, non-trainable weights, params,
+# further run_layer_test arguments)
+LAYER_CASES = [
+    (DepthMap, dict(height_px=8, width_px=4),
+     lambda: (_positive(2, 6, 2, scale=3.0), _positive(2, 6) + 1, _MASK), (2, 8, 4, 1), 0, 0, 0,
+     {}),
+    (PixelSampling, {}, lambda: (_floats(2, 8, 4, 3).numpy(), _positive(2, 6, 2, scale=3.0),
+                                 _MASK), (2, 6, 3), 0, 0, 0, {}),
+    (JointHead, {}, lambda: _floats(2, 14, 8).numpy(), (2, 14, 3), 2, 1, 8 * 3 + 3 + 14 * 3, {}),
+    (RandomFourierFeatures, dict(output_dim=6, sigma=2.0, seed=1),
+     lambda: _floats(2, 6, 3).numpy(), (2, 6, 6), 0, 1, 3 * 3, {}),
+    (PointTokens, dict(fourier_dim=6, fourier_sigma=2.0, use_rff=False, seed=1), _camera_inputs,
+     (2, 6, CAMERA_DIM + 4 + 3), 0, 0, 0, {}),
+    (PointTokens, dict(fourier_dim=6, fourier_sigma=2.0, seed=1), _camera_inputs,
+     (2, 6, CAMERA_DIM + 4 + 6), 0, 1, 3 * 3, {}),
+    # 4 attention projections, 2 layer norms, the 2 MLP layers. Not in a functional model:
+    # Keras refuses compute_output_shape's query_length (no _shape suffix); TransformerEncoder
+    # calls it eagerly in its own call, and is saved below.
+    (TransformerEncoderLayer, dict(embed_dim=8, num_heads=2, mlp_dim=16, dropout=0.1),
+     lambda: (_floats(2, 6, 8).numpy(), key_padding_bias(tf.constant(_MASK > 0)).numpy()),
+     (2, 6, 8), 16, 0, 4 * (8 * 8 + 8) + 2 * 2 * 8 + (8 * 16 + 16) + (16 * 8 + 8),
+     dict(run_saving_test=False)),
+    # One encoder layer (600), the token projection, the joint tokens, the final norm.
+    (TransformerEncoder, dict(embed_dim=8, num_joints=14, num_layers=1, num_heads=2, mlp_dim=16),
+     lambda: (_floats(2, 6, 5).numpy(), _floats(2, 6, 3).numpy(), _MASK), (2, 14, 8), 21, 0,
+     600 + (5 * 8 + 8) + 14 * 8 + 2 * 8, {}),
+    (UNet, dict(filters=(4, 8), output_dim=3), lambda: _floats(2, 16, 8, 4).numpy(),
+     (2, 16, 8, 3), 38, 14, _unet_params((4, 8), 4, 3), {}),
+]
+
+
+@pytest.mark.parametrize("case", LAYER_CASES,
+                         ids=[f"{case[0].__name__}-{i}" for i, case in enumerate(LAYER_CASES)])
+def test_layer_shapes_weights_config_and_keras_round_trip(case):
+    layer_cls, kwargs, inputs, output_shape, trainable, non_trainable, params, extra = case
+    run_layer_test(layer_cls, kwargs, output_shape, input_data=inputs(),
+                   expected_num_trainable_weights=trainable,
+                   expected_num_non_trainable_weights=non_trainable, expected_num_params=params,
+                   atol=1e-5, **extra)

@@ -2,10 +2,11 @@
 
 import dataclasses
 
-import keras
 import numpy as np
 import pytest
 import tensorflow as tf
+
+from layer_testing import run_layer_test
 
 from hum3dil_tf.config import get_preset
 from hum3dil_tf.layers import point_ops
@@ -18,14 +19,18 @@ EMBED_DIM = 8
 TOKEN_DIM = 5
 
 
+POINTNET_KWARGS = dict(embed_dim=EMBED_DIM, mlp_widths=(16, 32))
+POINTNET2_KWARGS = dict(embed_dim=EMBED_DIM, num_centroids=(32, 8), radii_m=(0.3, 0.8),
+                        num_samples=(8, 16), mlp_widths=((16,), (16, 32)),
+                        global_mlp_widths=(32,))
+
+
 def tiny_pointnet():
-    return PointNetEncoder(EMBED_DIM, mlp_widths=(16, 32))
+    return PointNetEncoder(**POINTNET_KWARGS)
 
 
 def tiny_pointnet2():
-    return PointNet2Encoder(EMBED_DIM, num_centroids=(32, 8), radii_m=(0.3, 0.8),
-                            num_samples=(8, 16), mlp_widths=((16,), (16, 32)),
-                            global_mlp_widths=(32,))
+    return PointNet2Encoder(**POINTNET2_KWARGS)
 
 
 ENCODERS = [tiny_pointnet, tiny_pointnet2]
@@ -185,21 +190,26 @@ def test_tf_function_with_dynamic_batch_matches_eager(make):
         np.testing.assert_allclose(traced(*inputs), layer(*inputs), atol=1e-5)
 
 
-@pytest.mark.parametrize("make", ENCODERS)
-def test_keras_save_load_round_trip(make, tmp_path):
+def _dense(inputs, units):
+    return inputs * units + units  # a Dense layer's kernel and bias
+
+
+@pytest.mark.parametrize("layer_cls, kwargs, num_weights, num_params", [
+    # The shared MLP on [xyz; token], then the joint head to 14 x 8.
+    (PointNetEncoder, POINTNET_KWARGS, 6,
+     _dense(3 + TOKEN_DIM, 16) + _dense(16, 32) + _dense(32, 14 * EMBED_DIM)),
+    # Level 1 on [xyz; token], level 2 on [relative xyz; level-1 feature], the global MLP on
+    # [xyz; level-2 feature], the joint head.
+    (PointNet2Encoder, POINTNET2_KWARGS, 10,
+     _dense(3 + TOKEN_DIM, 16) + _dense(3 + 16, 16) + _dense(16, 32) + _dense(3 + 32, 32)
+     + _dense(32, 14 * EMBED_DIM))], ids=["pointnet", "pointnet2"])
+def test_shapes_weights_config_and_keras_round_trip(layer_cls, kwargs, num_weights, num_params):
     rng = np.random.default_rng(8)
-    tokens = keras.Input((32, TOKEN_DIM))
-    xyz = keras.Input((32, 3))
-    mask = keras.Input((32,))
-    layer = make()
-    joints = keras.layers.Dense(3)(layer(tokens, xyz, mask))
-    model = keras.Model([tokens, xyz, mask], joints)
     inputs = batch(*[pad(rng, *pedestrian(rng, n), 32) for n in (32, 7)])
-    path = tmp_path / "encoder.keras"
-    model.save(path)
-    restored = keras.models.load_model(path)
-    np.testing.assert_array_equal(restored(list(inputs)), model(list(inputs)))
-    assert type(layer).from_config(layer.get_config()).get_config() == layer.get_config()
+    run_layer_test(layer_cls, kwargs, (2, 14, EMBED_DIM),
+                   input_data=tuple(x.numpy() for x in inputs),
+                   expected_num_trainable_weights=num_weights, expected_num_params=num_params,
+                   atol=1e-5)
 
 
 def test_pointnet2_rejects_sizes_of_different_lengths():

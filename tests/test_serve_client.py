@@ -3,7 +3,6 @@ SavedModel as TF Serving would, a round trip through a local stand-in server, an
 of servers that answer something else or nothing (stubs on 127.0.0.1)."""
 
 import contextlib
-import dataclasses
 import http.server
 import json
 import threading
@@ -14,16 +13,13 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
+from conftest import smallest_model_config
 from hum3dil_tf import export, metrics, serve
-from hum3dil_tf.config import get_preset
 from hum3dil_tf.data import schema
 from hum3dil_tf.model import build_model
 from hum3dil_tf.serve import client
 
-TINY = dataclasses.replace(
-    get_preset("small"), crop_height_px=16, crop_width_px=8, max_points=32,
-    unet_filters=(4, 8), feature_dim=4, fourier_dim=8, embed_dim=16, num_layers=1,
-    num_heads=2, mlp_dim=16)
+TINY = smallest_model_config()
 NUM_EXAMPLES = 3
 STALL_S, TIMEOUT_S = 2.0, 0.3  # a stub that answers after STALL_S, a client that waits less
 
