@@ -66,6 +66,7 @@ def training_step_rate(data_dir, preset, batch_size, steps):
     in memory."""
     import tensorflow as tf
 
+    from hum3dil_tf import losses
     from hum3dil_tf.config import TrainConfig, get_preset
     from hum3dil_tf.data import pipeline
     from hum3dil_tf.model import build_model
@@ -75,8 +76,9 @@ def training_step_rate(data_dir, preset, batch_size, steps):
     batch = next(iter(pipeline.build_dataset(data_dir, "train", config, batch_size,
                                              training=True, augment=True, seed=0)))
     batches = tf.data.Dataset.from_tensors(batch).repeat()
-    model = build_model(config, train_config.lambda_2d)
-    model.compile(optimizer=make_optimizer(train_config, steps_per_epoch=1000))
+    model = build_model(config)
+    model.compile(optimizer=make_optimizer(train_config, steps_per_epoch=1000),
+                  loss=losses.HUM3DILLoss(train_config.lambda_2d))
     model.fit(batches, epochs=1, steps_per_epoch=1, shuffle=False, verbose=0)  # traces
     start = time.perf_counter()
     model.fit(batches, epochs=1, steps_per_epoch=steps, shuffle=False, verbose=0)

@@ -7,8 +7,12 @@ its number of labelled joints, and the L3D:L2D balance does not move with the ba
 fraction. EPSILON sits inside the square root so that the gradient at a zero distance is
 finite. Joints that are not labelled contribute nothing whatever their coordinates, a sample
 without labels of a kind contributes nothing to that term, and a batch without any gives 0.
+
+HUM3DILLoss is the training loss L3D + lambda_2d * L2D on the model's output dict and the
+label dict, as HUM3DIL.compute_loss applies it.
 """
 
+import keras
 import numpy as np
 import tensorflow as tf
 
@@ -55,3 +59,52 @@ def loss_2d(keypoints_2d, keypoints_2d_valid, target_2d, visibility_2d):
     visibility_2d [B, 14]."""
     counted = (visibility_2d > 0) & keypoints_2d_valid & SHARED_JOINTS[None]
     return per_sample_mean(joint_distances(keypoints_2d, target_2d, counted), counted)
+
+
+@keras.saving.register_keras_serializable(package="hum3dil")
+class HUM3DILLoss(keras.losses.Loss):
+    """loss = L3D + lambda_2d * L2D (paper §2.3) of the model's outputs against the labels,
+    the dicts of docs/CONTRACTS.md; the loss given to HUM3DIL.compile, saved with the model.
+
+    Under a tf.distribute strategy each replica's terms are its local means divided by the
+    replicas in sync, as Keras' own losses scale them: tf.distribute sums the replicas'
+    gradients, so that they average. With one replica the terms are the local means.
+
+    Args:
+        lambda_2d: weight of L2D (px) against L3D (m): TrainConfig.lambda_2d.
+    """
+
+    def __init__(self, lambda_2d=0.01, name="hum3dil_loss"):
+        super().__init__(name=name, reduction=None)
+        self.lambda_2d = lambda_2d
+
+    def call(self, y_true, y_pred):
+        return self.terms(y_true, y_pred)["loss"]
+
+    def terms(self, labels, outputs):
+        """{"loss", "loss_3d" (m), "loss_2d" (px)}, float32 scalars: this replica's share of
+        the batch's terms (all_replicas_sum: the mean of the replicas' local means).
+
+        labels: keypoints_3d_box [B, 14, 3], keypoints_3d_visibility [B, 14], keypoints_2d
+        [B, 14, 2], keypoints_2d_visibility [B, 14]; outputs: keypoints_3d_box [B, 14, 3],
+        keypoints_2d [B, 14, 2], keypoints_2d_valid [B, 14] (bool, or 0/1)."""
+        share = 1 / tf.distribute.get_strategy().num_replicas_in_sync
+        term_3d = share * loss_3d(outputs["keypoints_3d_box"], labels["keypoints_3d_box"],
+                                  labels["keypoints_3d_visibility"])
+        term_2d = share * loss_2d(outputs["keypoints_2d"],
+                                  tf.cast(outputs["keypoints_2d_valid"], tf.bool),
+                                  labels["keypoints_2d"], labels["keypoints_2d_visibility"])
+        return {"loss": term_3d + self.lambda_2d * term_2d, "loss_3d": term_3d,
+                "loss_2d": term_2d}
+
+    def get_config(self):
+        return {"lambda_2d": self.lambda_2d, "name": self.name}
+
+
+def all_replicas_sum(values):
+    """values (a nest of tensors) summed over the replicas of the current tf.distribute
+    replica context; unchanged with one replica or outside one."""
+    context = tf.distribute.get_replica_context()
+    if context is None or context.num_replicas_in_sync == 1:
+        return values
+    return context.all_reduce(tf.distribute.ReduceOp.SUM, values)

@@ -54,20 +54,18 @@ class HUM3DIL(keras.Model):
     "keypoints_3d" [B, 14, 3] (vehicle frame, m), "keypoints_2d" [B, 14, 2] (full-image px),
     "keypoints_2d_valid" [B, 14] bool (the projection of the joint is valid)}.
     The number of points N may differ from config.max_points: padding does not change the
-    output. Training: loss = L3D + lambda_2d * L2D (hum3dil_tf.losses).
+    output. Training (compile with a losses.HUM3DILLoss): loss = L3D + lambda_2d * L2D.
 
     Args:
         config: the ModelConfig.
-        lambda_2d: weight of L2D (px) against L3D (m).
     """
 
-    def __init__(self, config=ModelConfig(), lambda_2d=0.01, **kwargs):
+    def __init__(self, config=ModelConfig(), **kwargs):
         super().__init__(**kwargs)
         if not (config.use_rgb or config.use_depth):
             raise ValueError("config: use_rgb and use_depth cannot both be False "
                              "(the U-Net would have no input)")
         self.config = config
-        self.lambda_2d = lambda_2d
         self.unet = UNet(config.unet_filters, config.feature_dim, name="unet")
         for name in ("crop_height_px", "crop_width_px"):
             if getattr(config, name) % self.unet.size_multiple_px:
@@ -149,60 +147,75 @@ class HUM3DIL(keras.Model):
         return {"keypoints_3d_box": keypoints_3d_box, "keypoints_3d": keypoints_3d,
                 "keypoints_2d": keypoints_2d, "keypoints_2d_valid": keypoints_2d_valid}
 
-    def _loss_terms(self, outputs, labels):
-        """{"loss", "loss_3d" (m), "loss_2d" (px)} and the 3D joint errors (cm, labelled)."""
-        labelled_3d = labels["keypoints_3d_visibility"] > 0
-        loss_3d = losses.loss_3d(outputs["keypoints_3d_box"], labels["keypoints_3d_box"],
-                                 labels["keypoints_3d_visibility"])
-        loss_2d = losses.loss_2d(outputs["keypoints_2d"], outputs["keypoints_2d_valid"],
-                                 labels["keypoints_2d"], labels["keypoints_2d_visibility"])
-        errors_cm = metrics.CM_PER_M * losses.joint_distances(
-            outputs["keypoints_3d_box"], labels["keypoints_3d_box"], labelled_3d, epsilon=0.0)
-        terms = {"loss": loss_3d + self.lambda_2d * loss_2d, "loss_3d": loss_3d,
-                 "loss_2d": loss_2d}
-        return terms, errors_cm, labelled_3d
+    def compute_loss(self, x=None, y=None, y_pred=None, sample_weight=None, training=True):
+        """This replica's share of the loss (scalar) of the outputs y_pred against the labels
+        y (losses.HUM3DILLoss.terms, with the loss given to compile); updates the loss, loss_3d
+        and loss_2d metrics with the global batch's terms."""
+        if sample_weight is not None:
+            raise ValueError("sample_weight: not supported (the losses are masked by the "
+                             "keypoint visibilities)")
+        terms = self.loss.terms(y, y_pred)
+        # The global batch's terms (the replicas' shares summed), the same on every replica.
+        global_terms = losses.all_replicas_sum(terms)
+        for tracker in (self.loss_tracker, self.loss_3d_tracker, self.loss_2d_tracker):
+            tracker.update_state(global_terms[tracker.name])
+        return terms["loss"]
 
-    def _update_metrics(self, terms, errors_cm, labelled_3d):
-        self.loss_tracker.update_state(terms["loss"])
-        self.loss_3d_tracker.update_state(terms["loss_3d"])
-        self.loss_2d_tracker.update_state(terms["loss_2d"])
+    def compute_metrics(self, x, y, y_pred, sample_weight=None):
+        """Updates mpjpe_3d_cm with the 3D joint errors (cm) of y_pred against the labels y;
+        returns every metric's result (the logs of the step)."""
+        labelled_3d = y["keypoints_3d_visibility"] > 0
+        errors_cm = metrics.CM_PER_M * losses.joint_distances(
+            y_pred["keypoints_3d_box"], y["keypoints_3d_box"], labelled_3d, epsilon=0.0)
         # Weighted by joint: over an epoch this is MPJPE over all labelled 3D joints.
         self.mpjpe_3d_tracker.update_state(errors_cm,
                                            sample_weight=tf.cast(labelled_3d, errors_cm.dtype))
-        return {metric.name: metric.result() for metric in self.metrics}
+        return self.get_metrics_result()
 
     @property
     def metrics(self):
         return [self.loss_tracker, self.loss_3d_tracker, self.loss_2d_tracker,
                 self.mpjpe_3d_tracker]
 
-    @staticmethod
-    def _unpack(data):
-        inputs, labels, sample_weight = keras.utils.unpack_x_y_sample_weight(data)
-        if sample_weight is not None:
-            raise ValueError("sample_weight: not supported (the losses are masked by the "
-                             "keypoint visibilities)")
-        return inputs, labels
+    def compile(self, optimizer="rmsprop", loss=None, **kwargs):
+        """Keras' compile; loss: the losses.HUM3DILLoss that compute_loss applies, saved with
+        the optimizer in the model's compile config. It takes the whole output and label dicts,
+        so it is not handed to Keras' per-output loss (which fit would build from a batch)."""
+        if not isinstance(loss, losses.HUM3DILLoss):
+            raise ValueError(f"loss: expected a hum3dil_tf.losses.HUM3DILLoss, got {loss!r}")
+        super().compile(optimizer=optimizer, **kwargs)
+        self.loss = loss
+        self._compile_config.config["loss"] = loss
+
+    def compile_from_config(self, config):
+        """compile from get_compile_config() (a checkpoint's optimizer and loss)."""
+        self.compile(**keras.saving.deserialize_keras_object(config))
+        if self.built:
+            self.optimizer.build(self.trainable_variables)  # for the saved optimizer state
 
     def train_step(self, data):
-        inputs, labels = self._unpack(data)
+        """One optimizer step, as Keras' TensorFlow trainer writes it: the optimizer scales
+        the loss (a LossScaleOptimizer under mixed precision) and applies the gradients; under
+        tf.distribute it sums the replicas' gradients, the gradient of the global batch's loss
+        (each replica's loss is its share: losses.HUM3DILLoss)."""
+        x, y, sample_weight = keras.utils.unpack_x_y_sample_weight(data)
         with tf.GradientTape() as tape:
-            outputs = self(inputs, training=True)
-            terms, errors_cm, labelled_3d = self._loss_terms(outputs, labels)
-            # tf.distribute sums the replicas' gradients: scale the loss so that they average.
-            replica_loss = terms["loss"] / tf.distribute.get_strategy().num_replicas_in_sync
-        gradients = tape.gradient(replica_loss, self.trainable_variables)
-        self.optimizer.apply(gradients, self.trainable_variables)
-        return self._update_metrics(terms, errors_cm, labelled_3d)
+            y_pred = self(x, training=True)
+            loss = self.compute_loss(x, y, y_pred, sample_weight, training=True)
+            loss = self.optimizer.scale_loss(loss)
+        gradients = tape.gradient(loss, self.trainable_weights)
+        self.optimizer.apply(gradients, self.trainable_weights)
+        return self.compute_metrics(x, y, y_pred, sample_weight)
 
     def test_step(self, data):
-        inputs, labels = self._unpack(data)
-        outputs = self(inputs, training=False)
-        return self._update_metrics(*self._loss_terms(outputs, labels))
+        x, y, sample_weight = keras.utils.unpack_x_y_sample_weight(data)
+        y_pred = self(x, training=False)
+        self.compute_loss(x, y, y_pred, sample_weight, training=False)
+        return self.compute_metrics(x, y, y_pred, sample_weight)
 
     def get_config(self):
         config = super().get_config()
-        config.update(config=dataclasses.asdict(self.config), lambda_2d=self.lambda_2d)
+        config.update(config=dataclasses.asdict(self.config))
         return config
 
     @classmethod
@@ -238,8 +251,8 @@ def dummy_inputs(config, batch_size=1):
             for key, value in values.items()}
 
 
-def build_model(config, lambda_2d=0.01):
+def build_model(config):
     """A HUM3DIL model with its weights created (called once on dummy_inputs)."""
-    model = HUM3DIL(config=config, lambda_2d=lambda_2d)
+    model = HUM3DIL(config=config)
     model(dummy_inputs(config, batch_size=1))
     return model

@@ -24,7 +24,7 @@ import keras
 import numpy as np
 import tensorflow as tf
 
-from hum3dil_tf import plots
+from hum3dil_tf import losses, plots
 from hum3dil_tf.data import pipeline, schema
 from hum3dil_tf.model import INPUT_KEYS, build_model
 from hum3dil_tf.run import DEFAULT_RUNS_DIR  # noqa: F401  (train.py, experiments)
@@ -188,8 +188,9 @@ def train(model_config, train_config, data_dir, run_dir, resume=False, strategy_
     with strategy.scope():
         start_epoch, model = run.last_checkpoint() if resume else (0, None)
         if model is None:
-            model = build_model(model_config, train_config.lambda_2d)
-            model.compile(optimizer=make_optimizer(train_config, steps))
+            model = build_model(model_config)
+            model.compile(optimizer=make_optimizer(train_config, steps),
+                          loss=losses.HUM3DILLoss(train_config.lambda_2d))
     history = [row for row in run.read_history() if row["epoch"] < start_epoch]
     run.remove_temporaries()
     run.write_config(config)

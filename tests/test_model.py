@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
-from hum3dil_tf import summary
+from hum3dil_tf import losses, summary
 from hum3dil_tf.camera import image_to_crop_px, project_points
 from hum3dil_tf.config import get_preset
 from hum3dil_tf.geometry import box_to_vehicle
@@ -174,12 +174,13 @@ def test_summary_json_of_another_backbone(capsys):
 
 
 def test_keras_save_load_round_trip(tmp_path):
-    model = build_model(TINY, lambda_2d=0.5)
+    model = build_model(TINY)
+    model.compile(optimizer=keras.optimizers.Adam(1e-3), loss=losses.HUM3DILLoss(0.5))
     inputs, _ = pedestrian_batch(TINY, 40)
     path = tmp_path / "model.keras"
     model.save(path)
     loaded = keras.models.load_model(path)
-    assert loaded.config == TINY and loaded.lambda_2d == 0.5
+    assert loaded.config == TINY and loaded.loss.lambda_2d == 0.5
     expected, got = model(inputs), loaded(inputs)
     for key in expected:
         np.testing.assert_array_equal(got[key].numpy(), expected[key].numpy())
@@ -203,7 +204,7 @@ def test_every_trainable_weight_gets_a_gradient():
     model = build_model(TINY)
     inputs, labels = pedestrian_batch(TINY, 40)
     with tf.GradientTape() as tape:
-        terms, _, _ = model._loss_terms(model(inputs, training=True), labels)
+        terms = losses.HUM3DILLoss().terms(labels, model(inputs, training=True))
     gradients = tape.gradient(terms["loss"], model.trainable_variables)
     for variable, gradient in zip(model.trainable_variables, gradients):
         assert gradient is not None, variable.path
@@ -221,8 +222,9 @@ def test_every_trainable_weight_gets_a_gradient():
 
 
 def test_training_lowers_the_loss_and_test_step_reports_mpjpe():
+    keras.utils.set_random_seed(0)  # the initial weights (else those of the tests before)
     model = build_model(TINY)
-    model.compile(optimizer=keras.optimizers.Adam(3e-3))
+    model.compile(optimizer=keras.optimizers.Adam(3e-3), loss=losses.HUM3DILLoss())
     inputs, labels = pedestrian_batch(TINY, 40, batch_size=4)
     history = model.fit(inputs, labels, batch_size=4, epochs=20, verbose=0).history
     assert set(history) == {"loss", "loss_3d", "loss_2d", "mpjpe_3d_cm"}
@@ -234,3 +236,19 @@ def test_training_lowers_the_loss_and_test_step_reports_mpjpe():
                               - labels["keypoints_3d_box"].numpy(), axis=-1)
     np.testing.assert_allclose(results["mpjpe_3d_cm"].numpy(), 100 * errors_m.mean(), rtol=1e-4)
     np.testing.assert_allclose(results["loss_3d"].numpy(), errors_m.mean(), rtol=1e-4)
+
+
+def test_train_step_scales_the_loss_for_a_loss_scale_optimizer():
+    # The LossScaleOptimizer divides the gradients by its scale: the same step as plain SGD
+    # only when train_step scaled the loss (optimizer.scale_loss) before the gradients.
+    inputs, labels = pedestrian_batch(TINY, 40)
+    weights = []
+    for optimizer in (keras.optimizers.SGD(0.1),
+                      keras.optimizers.LossScaleOptimizer(keras.optimizers.SGD(0.1))):
+        keras.utils.set_random_seed(0)
+        model = build_model(TINY)
+        model.compile(optimizer=optimizer, loss=losses.HUM3DILLoss())
+        model.train_on_batch(inputs, labels)
+        weights.append(model.get_weights())
+    for plain, scaled in zip(*weights):
+        np.testing.assert_allclose(scaled, plain, rtol=1e-5, atol=1e-7)

@@ -15,7 +15,7 @@ import time
 
 import keras
 
-from hum3dil_tf import evaluation, training
+from hum3dil_tf import evaluation, losses, training
 from hum3dil_tf.data import pipeline
 from hum3dil_tf.json_file import write_json
 from hum3dil_tf.model import build_model
@@ -82,8 +82,9 @@ def seconds_per_step(model_config, train_config, data_dir, timed_steps=20):
     Times `timed_steps` steps of model.fit after WARMUP_STEPS steps that trace the graph.
     """
     keras.utils.set_random_seed(train_config.seed)
-    model = build_model(model_config, train_config.lambda_2d)
-    model.compile(optimizer=training.make_optimizer(train_config, timed_steps))
+    model = build_model(model_config)
+    model.compile(optimizer=training.make_optimizer(train_config, timed_steps),
+                  loss=losses.HUM3DILLoss(train_config.lambda_2d))
     dataset = pipeline.build_dataset(
         data_dir, "train", model_config, train_config.batch_size, training=True,
         frac_3d=train_config.frac_3d, augment=train_config.augment, seed=train_config.seed)
