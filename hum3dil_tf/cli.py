@@ -1,10 +1,11 @@
-"""argparse types and one-line errors shared by train.py and eval.py.
+"""argparse types, flags of config fields and one-line errors shared by the CLIs.
 
 A type raises argparse.ArgumentTypeError, which argparse reports naming the flag
 ("argument --data: ...") with exit status 2.
 """
 
 import argparse
+import dataclasses
 import os
 import sys
 
@@ -54,6 +55,30 @@ def file_to_write(suffix=None):
             raise argparse.ArgumentTypeError(f"{text}: expected a {suffix} file")
         return text
     return check
+
+
+def add_config_flags(parser, config_class, flags):
+    """Adds to parser a flag for each field of the dataclass config_class that flags
+    ({field: (flag, help)}) names: the field is the flag's dest, and its type and default come
+    from the dataclass (a bool field is a switch, off by default)."""
+    for field in dataclasses.fields(config_class):
+        if field.name in flags:
+            flag, help = flags[field.name]
+            if field.type is bool:
+                parser.add_argument(flag, dest=field.name, action="store_true", help=help)
+            else:
+                parser.add_argument(flag, dest=field.name, type=field.type,
+                                    default=field.default, help=help)
+
+
+def config_from_flags(parser, config_class, args, flags):
+    """config_class with the fields of flags (add_config_flags) from args, the others their
+    defaults; a value that the config refuses (ValueError "FIELD: ...") ends the CLI naming
+    FIELD's flag."""
+    try:
+        return config_class(**{name: getattr(args, name) for name in flags})
+    except ValueError as error:
+        parser.error(f"argument {flags[str(error).split(':')[0]][0]}: {error}")
 
 
 def exit_with_error(parser, error):

@@ -1,16 +1,49 @@
 """Frozen dataclass configs and named presets ("paper", "small").
 
-A CLI flag maps to one field; `dataclasses.replace` derives variants (ablations, tiny test configs).
+A CLI flag maps to one field (hum3dil_tf.cli.add_config_flags); `dataclasses.replace` derives
+variants (ablations, tiny test configs); to_dict / from_dict are the one way to and from JSON
+(config.json, experiment records, the model's Keras config).
 """
 
 import dataclasses
+import typing
 from typing import Tuple
 
 BACKBONES = ("transformer", "pointnet", "pointnet++")
 
 
+class _JsonConfig:
+    """to_dict / from_dict of a dataclass config whose fields are numbers, strings, bools and
+    (nested) tuples of them."""
+
+    def to_dict(self):
+        """{field: value} with JSON types (tuples as lists)."""
+        return {name: _to_json(value) for name, value in dataclasses.asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, values):
+        """The config of to_dict()'s dict (e.g. read back from JSON: lists become the tuples of
+        the fields' types). ValueError naming a field that the config does not have."""
+        types = {field.name: field.type for field in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - set(types))
+        if unknown:
+            raise ValueError(f"{unknown[0]}: not a field of {cls.__name__}")
+        return cls(**{name: _from_json(types[name], value) for name, value in values.items()})
+
+
+def _to_json(value):
+    return [_to_json(item) for item in value] if isinstance(value, tuple) else value
+
+
+def _from_json(kind, value):
+    """value (a JSON value) as the field type kind: Tuple[X, ...] from a list, recursively."""
+    if typing.get_origin(kind) is tuple:
+        return tuple(_from_json(typing.get_args(kind)[0], item) for item in value)
+    return value
+
+
 @dataclasses.dataclass(frozen=True)
-class ModelConfig:
+class ModelConfig(_JsonConfig):
     """The HUM3DIL network.
 
     crop_height_px, crop_width_px: size the camera crop is resized to before the U-Net.
@@ -28,6 +61,8 @@ class ModelConfig:
         (backbone "pointnet++"; radii and group sizes are the layer's defaults). The paper
         gives no sizes for these ablations: each preset sizes them to about the parameter count
         of its Transformer, so that Table 3 compares designs rather than sizes.
+    seed: the seed of the Random Fourier Features' B. A training run's is its TrainConfig.seed
+        (seeded_from: train.py's and the experiments' --seed).
     """
 
     crop_height_px: int = 128
@@ -42,7 +77,6 @@ class ModelConfig:
     num_heads: int = 8
     mlp_dim: int = 1024
     dropout: float = 0.0
-    num_joints: int = 14
     # Ablation switches (paper Table 3).
     use_rgb: bool = True
     use_depth: bool = True
@@ -56,12 +90,6 @@ class ModelConfig:
     seed: int = 0
 
     def __post_init__(self):
-        # Sizes read back from JSON are lists: keep them tuples (hashable, comparable).
-        for field in ("unet_filters", "pointnet_mlp_widths", "pointnet2_num_centroids",
-                      "pointnet2_global_mlp_widths"):
-            object.__setattr__(self, field, tuple(getattr(self, field)))
-        object.__setattr__(self, "pointnet2_mlp_widths",
-                           tuple(tuple(widths) for widths in self.pointnet2_mlp_widths))
         if self.backbone not in BACKBONES:
             raise ValueError(f"backbone: expected one of {BACKBONES}, got {self.backbone!r}")
         if self.fourier_dim % 2:
@@ -69,12 +97,15 @@ class ModelConfig:
         if self.embed_dim % self.num_heads:
             raise ValueError(
                 f"embed_dim ({self.embed_dim}) must be divisible by num_heads ({self.num_heads})")
-        if self.num_joints != 14:
-            raise ValueError(f"num_joints: expected 14 (WOD keypoints), got {self.num_joints}")
+
+    def seeded_from(self, train_config):
+        """This config with seed = train_config.seed: the one way a training run's B follows
+        its --seed (train.py, the experiments CLI)."""
+        return dataclasses.replace(self, seed=train_config.seed)
 
 
 @dataclasses.dataclass(frozen=True)
-class TrainConfig:
+class TrainConfig(_JsonConfig):
     """Optimisation. lr_decay_rate is applied once per epoch (exponential decay, staircase).
 
     Raises ValueError naming the field for a value out of range (NaN and infinity included).

@@ -6,8 +6,6 @@ F sampled at each point; point tokens [K, F_i, P~_i]; backbone -> one feature pe
 linear head -> joints in the box frame -> vehicle frame -> projected into the image.
 """
 
-import dataclasses
-
 import keras
 import numpy as np
 import tensorflow as tf
@@ -16,6 +14,7 @@ from hum3dil_tf import losses, metrics
 from hum3dil_tf.camera import CALIBRATION_KEYS, IMAGE_METADATA_KEYS, image_to_crop_px
 from hum3dil_tf.config import ModelConfig
 from hum3dil_tf.geometry import box_to_vehicle
+from hum3dil_tf.keypoints import NUM_JOINTS
 from hum3dil_tf.layers import (CameraProjection, DepthMap, JointHead, PixelSampling,
                                PointNet2Encoder, PointNetEncoder, PointTokens,
                                TransformerEncoder, UNet)
@@ -28,12 +27,12 @@ def make_backbone(config):
     """The backbone layer named by config.backbone: tokens, points, mask -> joint features."""
     if config.backbone == "transformer":
         return TransformerEncoder(
-            config.embed_dim, config.num_joints, config.num_layers, config.num_heads,
+            config.embed_dim, NUM_JOINTS, config.num_layers, config.num_heads,
             config.mlp_dim, config.dropout, name="backbone")
     if config.backbone == "pointnet":
-        return PointNetEncoder(config.embed_dim, config.num_joints,
+        return PointNetEncoder(config.embed_dim, NUM_JOINTS,
                                mlp_widths=config.pointnet_mlp_widths, name="backbone")
-    return PointNet2Encoder(config.embed_dim, config.num_joints,
+    return PointNet2Encoder(config.embed_dim, NUM_JOINTS,
                             num_centroids=config.pointnet2_num_centroids,
                             mlp_widths=config.pointnet2_mlp_widths,
                             global_mlp_widths=config.pointnet2_global_mlp_widths, name="backbone")
@@ -104,7 +103,7 @@ class HUM3DIL(keras.Model):
         self.point_tokens.build(*token_input_shapes)
         self.backbone.build(self.point_tokens.compute_output_shape(*token_input_shapes),
                             points_shape)
-        self.joint_head.build((batch, c.num_joints, c.embed_dim))
+        self.joint_head.build((batch, NUM_JOINTS, c.embed_dim))
 
     def _check_inputs(self, inputs):
         missing = [key for key in INPUT_KEYS if key not in inputs]
@@ -215,15 +214,13 @@ class HUM3DIL(keras.Model):
 
     def get_config(self):
         config = super().get_config()
-        config.update(config=dataclasses.asdict(self.config))
+        config.update(config=self.config.to_dict())
         return config
 
     @classmethod
     def from_config(cls, config):
         config = dict(config)
-        model_config = dict(config.pop("config"))
-        model_config["unet_filters"] = tuple(model_config["unet_filters"])
-        return cls(config=ModelConfig(**model_config), **config)
+        return cls(config=ModelConfig.from_dict(config.pop("config")), **config)
 
 
 def dummy_inputs(config, batch_size=1):

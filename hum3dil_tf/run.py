@@ -16,7 +16,6 @@ the next training in the folder removes those of killed writes.
 """
 
 import csv
-import dataclasses
 import glob
 import json
 import os
@@ -156,9 +155,8 @@ class Run:
     @staticmethod
     def config(model_config, train_config, data_dir, strategy_name):
         """What config.json holds for these settings, as JSON reads it back."""
-        return json.loads(json.dumps({
-            "model": dataclasses.asdict(model_config), "train": dataclasses.asdict(train_config),
-            "data": os.path.abspath(data_dir), "strategy": strategy_name}))
+        return {"model": model_config.to_dict(), "train": train_config.to_dict(),
+                "data": os.path.abspath(data_dir), "strategy": strategy_name}
 
     def check_resume(self, config):
         """RunError naming every setting of config (Run.config) that differs from the run's

@@ -11,7 +11,7 @@ import tensorflow as tf
 
 from hum3dil_tf import losses, summary
 from hum3dil_tf.camera import image_to_crop_px, project_points
-from hum3dil_tf.config import get_preset
+from hum3dil_tf.config import ModelConfig, TrainConfig, get_preset
 from hum3dil_tf.geometry import box_to_vehicle
 from hum3dil_tf.model import HUM3DIL, build_model, dummy_inputs
 from hum3dil_tf.rig import load_rig
@@ -184,6 +184,13 @@ def test_keras_save_load_round_trip(tmp_path):
     expected, got = model(inputs), loaded(inputs)
     for key in expected:
         np.testing.assert_array_equal(got[key].numpy(), expected[key].numpy())
+
+
+def test_configs_round_trip_through_json():
+    for config in (TINY, get_preset("paper"), TrainConfig(lambda_2d=0.5, augment=True)):
+        assert type(config).from_dict(json.loads(json.dumps(config.to_dict()))) == config
+    with pytest.raises(ValueError, match="num_joints: not a field of ModelConfig"):
+        ModelConfig.from_dict(dict(TINY.to_dict(), num_joints=14))
 
 
 def test_padding_does_not_change_the_joints():

@@ -1,6 +1,7 @@
 """train.py / hum3dil_tf.training: run folder, resume determinism, settings checked on
 resume, flags checked at parse time, mirrored strategy."""
 
+import dataclasses
 import json
 import os
 import shutil
@@ -15,7 +16,7 @@ import pytest
 import train as train_cli
 from conftest import tiny_model_config
 from hum3dil_tf import training
-from hum3dil_tf.config import TrainConfig
+from hum3dil_tf.config import TrainConfig, get_preset
 from hum3dil_tf.data import schema
 from hum3dil_tf.run import Run, RunError
 
@@ -130,6 +131,16 @@ def test_train_cli_names_a_bad_flag(flags, message, capsys):
         train_cli.main(flags)
     assert done.value.code == 2
     assert message in capsys.readouterr().err.splitlines()[-1]
+
+
+def test_train_cli_flags_take_the_config_defaults_and_one_seed():
+    parser = train_cli.make_parser()
+    _, model_config, train_config = train_cli.parse_args(parser, [])
+    assert (model_config, train_config) == (get_preset("paper"), TrainConfig())
+    _, model_config, train_config = train_cli.parse_args(
+        parser, ["--seed", "3", "--lambda", "0.5", "--augment"])
+    assert model_config == dataclasses.replace(get_preset("paper"), seed=3)
+    assert train_config == TrainConfig(seed=3, lambda_2d=0.5, augment=True)
 
 
 def test_train_cli_reports_data_and_generation_errors_in_one_line(tmp_path, capsys,

@@ -14,8 +14,8 @@ import dataclasses
 import os
 import sys
 
+from hum3dil_tf import cli, training
 from hum3dil_tf import config as configs
-from hum3dil_tf import training
 from hum3dil_tf.data import schema
 from hum3dil_tf.evaluation import EvaluationError
 from hum3dil_tf.run import RunError
@@ -24,6 +24,21 @@ from hum3dil_tf.experiments import ablations, experiment, sweep
 DEFAULT_OUT = os.path.join("docs", "experiments")
 DEFAULT_RUNS = os.path.join(training.DEFAULT_RUNS_DIR, "experiments")
 DEFAULT_STEPS = 500
+# TrainConfig field -> (its flag, help), as train.py (cli.add_config_flags).
+COMMON_FLAGS = {
+    "epochs": ("--epochs", "the steps are split into this many epochs (a val pass and a "
+                           "checkpoint after each, the learning rate decayed once per epoch; "
+                           "default 1)"),
+    "batch_size": ("--batch-size", None),
+    "learning_rate": ("--lr", None),
+    "lr_decay_rate": ("--lr-decay", None),
+    "seed": ("--seed", None),
+    "augment": ("--augment", "flip / point jitter / colour jitter (not in the paper)"),
+}
+ABLATION_FLAGS = {
+    "lambda_2d": ("--lambda", "λ of every variant but λ = 0"),
+    "frac_3d": ("--frac-3d", None),
+}
 
 
 def _names(text):
@@ -71,6 +86,7 @@ def _override(text):
 
 
 def parse_args(argv=None):
+    """(args, TrainConfig of the flags; its steps_per_epoch is set from the budget later)."""
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--preset", choices=sorted(configs.PRESETS), default="small")
     common.add_argument("--data", help=f"dataset folder (default: {training.DEFAULT_DATA_DIR}, "
@@ -81,15 +97,8 @@ def parse_args(argv=None):
     budget.add_argument("--minutes-per-variant", type=float,
                         help="training minutes of each variant or grid cell, converted into "
                              "steps by timing the full model")
-    common.add_argument("--epochs", type=int, default=1,
-                        help="the steps are split into this many epochs (a val pass and a "
-                             "checkpoint after each, the learning rate decayed once per epoch)")
-    common.add_argument("--batch-size", type=int, default=configs.TrainConfig.batch_size)
-    common.add_argument("--lr", type=float, default=configs.TrainConfig.learning_rate)
-    common.add_argument("--lr-decay", type=float, default=configs.TrainConfig.lr_decay_rate)
-    common.add_argument("--seed", type=int, default=0)
-    common.add_argument("--augment", action="store_true",
-                        help="flip / point jitter / colour jitter (not in the paper)")
+    cli.add_config_flags(common, configs.TrainConfig, COMMON_FLAGS)
+    common.set_defaults(epochs=1)  # an experiment's budget is its steps (--steps)
     common.add_argument("--set", dest="overrides", type=_override, action="append", default=[],
                         metavar="FIELD=VALUE",
                         help="override a ModelConfig field of the preset, e.g. "
@@ -106,19 +115,16 @@ def parse_args(argv=None):
                                    help="the Table 3 variants beside the paper's numbers")
     ablation.add_argument("--variants", type=_names, default=list(ablations.VARIANTS),
                           help=f"comma-separated subset of {','.join(ablations.VARIANTS)}")
-    ablation.add_argument("--lambda", dest="lambda_2d", type=_non_negative,
-                          default=configs.TrainConfig.lambda_2d,
-                          help="λ of every variant but λ = 0")
-    ablation.add_argument("--frac-3d", type=_fraction, default=configs.TrainConfig.frac_3d)
+    cli.add_config_flags(ablation, configs.TrainConfig, ABLATION_FLAGS)
     grid = commands.add_parser("sweep", parents=[common],
                                help="val error over λ x the 3D fraction of each batch")
     grid.add_argument("--lambdas", type=_non_negative, nargs="+", default=[0.0, 0.01, 0.1])
     grid.add_argument("--fracs-3d", type=_fraction, nargs="+", default=[0.25, 0.5])
-    grid.set_defaults(lambda_2d=configs.TrainConfig.lambda_2d,
-                      frac_3d=configs.TrainConfig.frac_3d)  # for timing the full model
+    grid.set_defaults(**{field: getattr(configs.TrainConfig, field)
+                         for field in ABLATION_FLAGS})  # for timing the full model
     args = parser.parse_args(argv)
-    if args.epochs < 1:
-        parser.error(f"--epochs: expected >= 1, got {args.epochs}")
+    train_config = cli.config_from_flags(parser, configs.TrainConfig, args,
+                                         {**COMMON_FLAGS, **ABLATION_FLAGS})
     if args.steps is None and args.minutes_per_variant is None:
         args.steps = DEFAULT_STEPS
     if args.steps is not None and (args.steps < args.epochs or args.steps % args.epochs):
@@ -126,7 +132,7 @@ def parse_args(argv=None):
                      f"got {args.steps}")
     if args.minutes_per_variant is not None and args.minutes_per_variant <= 0:
         parser.error(f"--minutes-per-variant: expected > 0, got {args.minutes_per_variant}")
-    return args
+    return args, train_config
 
 
 def _steps(args, model_config, train_config, data_dir):
@@ -142,16 +148,12 @@ def _steps(args, model_config, train_config, data_dir):
 
 
 def main(argv=None):
-    args = parse_args(argv)
+    args, train_config = parse_args(argv)
     try:
-        model_config = dataclasses.replace(configs.get_preset(args.preset), seed=args.seed,
-                                           **dict(args.overrides))
+        model_config = dataclasses.replace(configs.get_preset(args.preset),
+                                           **dict(args.overrides)).seeded_from(train_config)
     except ValueError as error:
         sys.exit(f"experiments: --set: {error}")
-    train_config = configs.TrainConfig(
-        lambda_2d=args.lambda_2d, frac_3d=args.frac_3d, batch_size=args.batch_size,
-        epochs=args.epochs, learning_rate=args.lr, lr_decay_rate=args.lr_decay, seed=args.seed,
-        augment=args.augment)
     runs = args.runs or os.path.join(DEFAULT_RUNS, args.command)
     try:
         data_dir = args.data or training.ensure_default_data(seed=args.seed)

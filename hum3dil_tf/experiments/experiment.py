@@ -8,7 +8,6 @@ of trained again, and an unfinished run is resumed, so an interrupted ablation o
 continues where it stopped.
 """
 
-import dataclasses
 import json
 import os
 import time
@@ -29,9 +28,8 @@ WARMUP_STEPS = 5
 
 def _configs(model_config, train_config, data_dir):
     """The part of a record that identifies the experiment, as JSON would read it back."""
-    return json.loads(json.dumps({"model": dataclasses.asdict(model_config),
-                                  "train": dataclasses.asdict(train_config),
-                                  "data": os.path.abspath(data_dir)}))
+    return {"model": model_config.to_dict(), "train": train_config.to_dict(),
+            "data": os.path.abspath(data_dir)}
 
 
 def run_experiment(model_config, train_config, data_dir, run_dir, verbose=2):
