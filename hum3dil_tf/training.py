@@ -25,7 +25,7 @@ import numpy as np
 import tensorflow as tf
 
 from hum3dil_tf import losses, plots
-from hum3dil_tf.data import pipeline, schema
+from hum3dil_tf.data import pipeline, schema, statistics
 from hum3dil_tf.model import INPUT_KEYS, build_model
 from hum3dil_tf.run import DEFAULT_RUNS_DIR  # noqa: F401  (train.py, experiments)
 from hum3dil_tf.run import MONITOR, Run, atomic_write
@@ -189,6 +189,8 @@ def train(model_config, train_config, data_dir, run_dir, resume=False, strategy_
         start_epoch, model = run.last_checkpoint() if resume else (0, None)
         if model is None:
             model = build_model(model_config)
+            # The untrained model predicts the mean training pose (layers.JointHead).
+            model.set_pose_prior(statistics.mean_pose_box_m(data_dir, "train"))
             model.compile(optimizer=make_optimizer(train_config, steps),
                           loss=losses.HUM3DILLoss(train_config.lambda_2d))
     history = [row for row in run.read_history() if row["epoch"] < start_epoch]
