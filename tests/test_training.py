@@ -24,7 +24,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _train_config(**overrides):
-    fields = dict(batch_size=4, frac_3d=0.25, epochs=2, steps_per_epoch=3, learning_rate=3e-3,
+    fields = dict(batch_size=4, frac_3d=0.25, epochs=2, steps_per_epoch=3, learning_rate=1e-3,
                   seed=7, augment=True)
     fields.update(overrides)
     return TrainConfig(**fields)
