@@ -24,6 +24,8 @@ TRAIN_FLAGS = {
     "lr_decay_rate": ("--lr-decay", "learning-rate factor applied once per epoch, in (0, 1]"),
     "seed": ("--seed", "seed of the data order, the initial weights and the Fourier features"),
     "augment": ("--augment", "flip / point jitter / colour jitter (not in the paper)"),
+    "precision": ("--precision", "Keras dtype policy: float32, or mixed_bfloat16 (bfloat16 "
+                                 "U-Net and backbone; geometry, losses and outputs float32)"),
 }
 USER_ERRORS = (FileNotFoundError, FileExistsError, schema.DatasetError, RunError,
                GenerationError)

@@ -12,11 +12,15 @@ import tensorflow as tf
 from hum3dil_tf import json_file
 
 MATMUL_SIZE = 2048
+# /proc/cpuinfo flags of the CPUs' bfloat16 matrix instructions, the fastest first: AMX tiles
+# (Sapphire Rapids and later), AVX512-BF16 dot products (Cooper Lake, Zen 4 and later).
+BF16_CPU_FLAGS = ("amx_bf16", "avx512_bf16")
 
 
 def machine():
     """The machine and software the figures come from: CPU model, cores usable, date (UTC),
-    library versions and GPUs seen by TensorFlow."""
+    library versions, the CPU's bfloat16 instructions (cpu_bf16_support) and GPUs seen by
+    TensorFlow."""
     cpu_model = platform.processor() or "unknown"
     if os.path.exists("/proc/cpuinfo"):
         with open("/proc/cpuinfo") as f:
@@ -26,8 +30,28 @@ def machine():
     return {"cpu_model": cpu_model, "cpu_cores": len(os.sched_getaffinity(0)),
             "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
             "python": platform.python_version(), "tensorflow": tf.__version__,
-            "keras": keras.__version__,
+            "keras": keras.__version__, "cpu_bf16": cpu_bf16_support(),
             "gpus": [device.name for device in tf.config.list_physical_devices("GPU")]}
+
+
+def cpu_flags(path="/proc/cpuinfo"):
+    """The CPU's feature flags (the first "flags" line of /proc/cpuinfo); empty where there
+    is none (not Linux)."""
+    if not os.path.exists(path):
+        return set()
+    with open(path) as f:
+        for line in f:
+            if line.startswith("flags"):
+                return set(line.split(":", 1)[1].split())
+    return set()
+
+
+def cpu_bf16_support(flags=None):
+    """The CPU's bfloat16 matrix instructions ("amx_bf16", "avx512_bf16"), the best first:
+    [] where it has neither (e.g. AVX2 only), so that bfloat16 runs emulated and slower than
+    float32. flags: a set of CPU flags (default: cpu_flags())."""
+    flags = cpu_flags() if flags is None else flags
+    return [name for name in BF16_CPU_FLAGS if name in flags]
 
 
 def time_calls(function, repeats, warmup=1):

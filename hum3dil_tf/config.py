@@ -10,6 +10,10 @@ import typing
 from typing import Tuple
 
 BACKBONES = ("transformer", "pointnet", "pointnet++")
+# Keras dtype policies a run trains in (TrainConfig.precision): "mixed_bfloat16" computes the
+# U-Net and the backbone in bfloat16 with float32 weights; the geometry, losses and outputs
+# stay float32 (hum3dil_tf.model.HUM3DIL).
+PRECISIONS = ("float32", "mixed_bfloat16")
 
 
 class _JsonConfig:
@@ -120,8 +124,11 @@ class TrainConfig(_JsonConfig):
     lr_decay_rate: float = 0.99
     seed: int = 0  # < 2**32 (NumPy's seed range)
     augment: bool = False  # not in the paper; --augment turns it on
+    precision: str = "float32"  # one of PRECISIONS: the model's Keras dtype policy
 
     def __post_init__(self):
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision: expected one of {PRECISIONS}, got {self.precision!r}")
         for field in ("batch_size", "epochs", "steps_per_epoch", "seed"):
             value = getattr(self, field)
             if not isinstance(value, int) or isinstance(value, bool):

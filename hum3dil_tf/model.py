@@ -23,19 +23,22 @@ INPUT_KEYS = ("image", "crop_box", "points_box", "points_mask", "box_3d",
               *CALIBRATION_KEYS, *IMAGE_METADATA_KEYS)
 
 
-def make_backbone(config):
-    """The backbone layer named by config.backbone: tokens, points, mask -> joint features."""
+def make_backbone(config, dtype=None):
+    """The backbone layer named by config.backbone: tokens, points, mask -> joint features;
+    dtype: its Keras dtype policy."""
     if config.backbone == "transformer":
         return TransformerEncoder(
             config.embed_dim, NUM_JOINTS, config.num_layers, config.num_heads,
-            config.mlp_dim, config.dropout, name="backbone")
+            config.mlp_dim, config.dropout, dtype=dtype, name="backbone")
     if config.backbone == "pointnet":
         return PointNetEncoder(config.embed_dim, NUM_JOINTS,
-                               mlp_widths=config.pointnet_mlp_widths, name="backbone")
+                               mlp_widths=config.pointnet_mlp_widths, dtype=dtype,
+                               name="backbone")
     return PointNet2Encoder(config.embed_dim, NUM_JOINTS,
                             num_centroids=config.pointnet2_num_centroids,
                             mlp_widths=config.pointnet2_mlp_widths,
-                            global_mlp_widths=config.pointnet2_global_mlp_widths, name="backbone")
+                            global_mlp_widths=config.pointnet2_global_mlp_widths, dtype=dtype,
+                            name="backbone")
 
 
 @keras.saving.register_keras_serializable(package="hum3dil")
@@ -55,29 +58,40 @@ class HUM3DIL(keras.Model):
     The number of points N may differ from config.max_points: padding does not change the
     output. Training (compile with a losses.HUM3DILLoss): loss = L3D + lambda_2d * L2D.
 
+    Precision: the model's dtype policy (`dtype`, e.g. "mixed_bfloat16"; saved with it) is
+    the U-Net's and the backbone's, whose matrix products it runs in bfloat16 with float32
+    weights. The camera projection, the box and vehicle frames, the depth image, the pixel
+    sampling, the point tokens (the Fourier features' phases reach hundreds of radians), the
+    joint head and so the outputs and losses are always float32: near 1,000 px one bfloat16
+    step is 4 to 8 px, near 1 m 0.8 cm. The model casts none of its inputs.
+
     Args:
         config: the ModelConfig.
+        dtype: the Keras dtype policy of the U-Net and the backbone (default: Keras' global
+            policy, float32 unless set).
     """
 
     def __init__(self, config=ModelConfig(), **kwargs):
-        super().__init__(**kwargs)
+        super().__init__(autocast=False, **kwargs)
         if not (config.use_rgb or config.use_depth):
             raise ValueError("config: use_rgb and use_depth cannot both be False "
                              "(the U-Net would have no input)")
         self.config = config
-        self.unet = UNet(config.unet_filters, config.feature_dim, name="unet")
+        policy, exact = self.dtype_policy, "float32"
+        self.unet = UNet(config.unet_filters, config.feature_dim, dtype=policy, name="unet")
         for name in ("crop_height_px", "crop_width_px"):
             if getattr(config, name) % self.unet.size_multiple_px:
                 raise ValueError(f"config.{name}: {getattr(config, name)} is not divisible by "
                                  f"{self.unet.size_multiple_px} (2^len(unet_filters))")
-        self.camera_projection = CameraProjection(name="camera_projection")
-        self.depth_map = (DepthMap(config.crop_height_px, config.crop_width_px, name="depth_map")
+        self.camera_projection = CameraProjection(dtype=exact, name="camera_projection")
+        self.depth_map = (DepthMap(config.crop_height_px, config.crop_width_px, dtype=exact,
+                                   name="depth_map")
                           if config.use_depth else None)
-        self.pixel_sampling = PixelSampling(name="pixel_sampling")
+        self.pixel_sampling = PixelSampling(dtype=exact, name="pixel_sampling")
         self.point_tokens = PointTokens(config.fourier_dim, config.fourier_sigma, config.use_rff,
-                                        config.seed, name="point_tokens")
-        self.backbone = make_backbone(config)
-        self.joint_head = JointHead(name="joint_head")
+                                        config.seed, dtype=exact, name="point_tokens")
+        self.backbone = make_backbone(config, dtype=policy)
+        self.joint_head = JointHead(dtype=exact, name="joint_head")
         self.loss_tracker = keras.metrics.Mean(name="loss")
         self.loss_3d_tracker = keras.metrics.Mean(name="loss_3d")
         self.loss_2d_tracker = keras.metrics.Mean(name="loss_2d")
@@ -248,8 +262,9 @@ def dummy_inputs(config, batch_size=1):
             for key, value in values.items()}
 
 
-def build_model(config):
-    """A HUM3DIL model with its weights created (called once on dummy_inputs)."""
-    model = HUM3DIL(config=config)
+def build_model(config, dtype=None):
+    """A HUM3DIL model with its weights created (called once on dummy_inputs); dtype: its
+    Keras dtype policy (HUM3DIL), e.g. TrainConfig.precision."""
+    model = HUM3DIL(config=config, dtype=dtype)
     model(dummy_inputs(config, batch_size=1))
     return model

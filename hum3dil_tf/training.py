@@ -188,7 +188,7 @@ def train(model_config, train_config, data_dir, run_dir, resume=False, strategy_
     with strategy.scope():
         start_epoch, model = run.last_checkpoint() if resume else (0, None)
         if model is None:
-            model = build_model(model_config)
+            model = build_model(model_config, dtype=train_config.precision)
             # The untrained model predicts the mean training pose (layers.JointHead).
             model.set_pose_prior(statistics.mean_pose_box_m(data_dir, "train"))
             model.compile(optimizer=make_optimizer(train_config, steps),

@@ -35,7 +35,7 @@ class JointHead(keras.layers.Layer):
                              f"{input_shape}")
         self.dense = keras.layers.Dense(
             3, kernel_initializer=keras.initializers.TruncatedNormal(stddev=KERNEL_STDDEV),
-            name="dense")
+            dtype=self.dtype_policy, name="dense")
         self.dense.build(input_shape)
         self.pose_prior = self.add_weight(shape=(self.num_joints, 3), initializer="zeros",
                                           trainable=False, name="pose_prior")

@@ -82,11 +82,12 @@ def group_points(points_xyz, features, centroid_indices, group_indices):
     """Groups [B, S, K, 3 + C]: offsets from the centroid (m) concatenated with the features.
 
     points_xyz [B, N, 3], features [B, N, C], centroid_indices [B, S], group_indices [B, S, K].
+    The offsets are computed in the points' dtype, then cast to the features'.
     """
     centroids_xyz = tf.gather(points_xyz, centroid_indices, batch_dims=1)
     offsets_xyz = tf.gather(points_xyz, group_indices, batch_dims=1) - centroids_xyz[:, :, None]
     grouped = tf.gather(features, group_indices, batch_dims=1)
-    return tf.concat([offsets_xyz, grouped], axis=-1)
+    return tf.concat([tf.cast(offsets_xyz, grouped.dtype), grouped], axis=-1)
 
 
 def masked_max_pool(features, mask):

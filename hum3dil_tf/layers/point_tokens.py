@@ -52,7 +52,8 @@ class PointTokens(keras.layers.Layer):
             raise ValueError(f"intrinsic: expected shape [B, {CAMERA_DIM}], got {intrinsic_shape}")
         if self.use_rff:
             self.fourier = RandomFourierFeatures(
-                self.fourier_dim, self.fourier_sigma, self.seed, name="fourier")
+                self.fourier_dim, self.fourier_sigma, self.seed, dtype=self.dtype_policy,
+                name="fourier")
             self.fourier.build(points_box_shape)
 
     @staticmethod

@@ -13,7 +13,9 @@ class PointSetBackbone(keras.layers.Layer):
     num_joints * embed_dim). Subclasses build their MLPs, then build_joint_head(C)."""
 
     def __init__(self, embed_dim, num_joints=14, **kwargs):
-        super().__init__(**kwargs)
+        # Not autocast: point coordinates stay float32 for sampling and grouping; the Dense
+        # layers cast their inputs to the compute dtype.
+        super().__init__(autocast=False, **kwargs)
         self.embed_dim = embed_dim
         self.num_joints = num_joints
 
@@ -24,19 +26,20 @@ class PointSetBackbone(keras.layers.Layer):
         if len(points_xyz_shape) != 3 or points_xyz_shape[-1] != 3:
             raise ValueError(f"points_xyz: expected shape [B, N, 3], got {points_xyz_shape}")
 
-    @staticmethod
-    def shared_mlp(widths, input_shape, prefix):
+    def shared_mlp(self, widths, input_shape, prefix):
         """Built Dense + ReLU layers over the last axis, and their output width."""
         mlp = []
         for i, units in enumerate(widths):
-            dense = keras.layers.Dense(units, activation="relu", name=f"{prefix}_mlp_{i}")
+            dense = keras.layers.Dense(units, activation="relu", dtype=self.dtype_policy,
+                                       name=f"{prefix}_mlp_{i}")
             dense.build(input_shape)
             input_shape = dense.compute_output_shape(input_shape)
             mlp.append(dense)
         return mlp, input_shape[-1]
 
     def build_joint_head(self, batch, global_width):
-        self.joint_head = keras.layers.Dense(self.num_joints * self.embed_dim, name="joint_head")
+        self.joint_head = keras.layers.Dense(self.num_joints * self.embed_dim,
+                                             dtype=self.dtype_policy, name="joint_head")
         self.joint_head.build((batch, global_width))
 
     def joints(self, features, mask):

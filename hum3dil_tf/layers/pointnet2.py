@@ -74,7 +74,7 @@ class PointNet2Encoder(PointSetBackbone):
             # Every centroid is a real point unless the set had none.
             has_points = tf.cast(tf.reduce_any(mask > 0, axis=-1, keepdims=True), mask.dtype)
             mask = tf.broadcast_to(has_points, tf.shape(centroids))
-        features = tf.concat([points_xyz, features], axis=-1)
+        features = tf.concat([tf.cast(points_xyz, features.dtype), features], axis=-1)
         for dense in self.global_mlp:
             features = dense(features)
         return self.joints(features, mask)

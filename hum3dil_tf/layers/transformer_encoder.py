@@ -37,7 +37,8 @@ class TransformerEncoder(keras.layers.Layer):
     def build(self, tokens_shape, points_xyz_shape=None):
         if len(tokens_shape) != 3 or tokens_shape[-1] is None:
             raise ValueError(f"tokens: expected shape [B, N, C] with known C, got {tokens_shape}")
-        self.embedding = keras.layers.Dense(self.embed_dim, name="embedding")
+        policy = self.dtype_policy  # every sublayer computes in the encoder's dtype
+        self.embedding = keras.layers.Dense(self.embed_dim, dtype=policy, name="embedding")
         self.embedding.build(tokens_shape)
         self.joint_tokens = self.add_weight(
             shape=(self.num_joints, self.embed_dim), name="joint_tokens",
@@ -46,10 +47,11 @@ class TransformerEncoder(keras.layers.Layer):
         self.encoder_layers = []
         for i in range(self.num_layers):
             layer = TransformerEncoderLayer(
-                self.embed_dim, self.num_heads, self.mlp_dim, self.dropout, name=f"layer_{i}")
+                self.embed_dim, self.num_heads, self.mlp_dim, self.dropout, dtype=policy,
+                name=f"layer_{i}")
             layer.build(sequence_shape)
             self.encoder_layers.append(layer)
-        self.output_norm = keras.layers.LayerNormalization(name="output_norm")
+        self.output_norm = keras.layers.LayerNormalization(dtype=policy, name="output_norm")
         self.output_norm.build(sequence_shape)
 
     def call(self, tokens, points_xyz, mask, training=None):

@@ -52,18 +52,21 @@ class TransformerEncoderLayer(keras.layers.Layer):
     def build(self, x_shape, attention_bias_shape=None):
         if x_shape[-1] != self.embed_dim:
             raise ValueError(f"x: expected shape [B, T, {self.embed_dim}], got {x_shape}")
-        self.attention_norm = keras.layers.LayerNormalization(name="attention_norm")
+        policy = self.dtype_policy  # every sublayer computes in the layer's dtype
+        self.attention_norm = keras.layers.LayerNormalization(dtype=policy,
+                                                              name="attention_norm")
         self.attention_norm.build(x_shape)
         self.attention = keras.layers.MultiHeadAttention(
-            self.num_heads, self.embed_dim // self.num_heads, name="attention")
+            self.num_heads, self.embed_dim // self.num_heads, dtype=policy, name="attention")
         self.attention.build(x_shape, x_shape)
-        self.mlp_norm = keras.layers.LayerNormalization(name="mlp_norm")
+        self.mlp_norm = keras.layers.LayerNormalization(dtype=policy, name="mlp_norm")
         self.mlp_norm.build(x_shape)
-        self.mlp_hidden = keras.layers.Dense(self.mlp_dim, activation="gelu", name="mlp_hidden")
+        self.mlp_hidden = keras.layers.Dense(self.mlp_dim, activation="gelu", dtype=policy,
+                                             name="mlp_hidden")
         self.mlp_hidden.build(x_shape)
-        self.mlp_output = keras.layers.Dense(self.embed_dim, name="mlp_output")
+        self.mlp_output = keras.layers.Dense(self.embed_dim, dtype=policy, name="mlp_output")
         self.mlp_output.build((*x_shape[:-1], self.mlp_dim))
-        self.dropout_layer = keras.layers.Dropout(self.dropout, name="dropout")
+        self.dropout_layer = keras.layers.Dropout(self.dropout, dtype=policy, name="dropout")
 
     def call(self, x, attention_bias=None, query_length=None, training=None):
         y = self.attention_norm(x)

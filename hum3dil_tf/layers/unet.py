@@ -60,22 +60,27 @@ class UNet(keras.layers.Layer):
             if size is not None and size % self.size_multiple_px:
                 raise ValueError(f"images: {name} {size} px is not divisible by "
                                  f"{self.size_multiple_px} (2^len(filters))")
-        conv = keras.layers.Conv2D
+        policy = self.dtype_policy  # every sublayer computes in the U-Net's dtype
+
+        def conv(*args, **kwargs):
+            return keras.layers.Conv2D(*args, dtype=policy, **kwargs)
+
         self.stem_conv = conv(self.filters[0], KERNEL_SIZE, strides=2, padding="same",
                               name="stem_conv")
-        self.stem_norm = keras.layers.BatchNormalization(name="stem_norm")
+        self.stem_norm = keras.layers.BatchNormalization(dtype=policy, name="stem_norm")
         shape = self._build_chain((self.stem_conv, self.stem_norm), tuple(input_shape))
 
         self.down_blocks = []
         for i, width in enumerate(self.filters[1:]):
             block = {
                 "convs": [keras.layers.SeparableConv2D(width, KERNEL_SIZE, padding="same",
-                                                       name=f"down_{i}_conv_{j}")
+                                                       dtype=policy, name=f"down_{i}_conv_{j}")
                           for j in range(2)],
-                "norms": [keras.layers.BatchNormalization(name=f"down_{i}_norm_{j}")
+                "norms": [keras.layers.BatchNormalization(dtype=policy,
+                                                          name=f"down_{i}_norm_{j}")
                           for j in range(2)],
                 "pool": keras.layers.MaxPooling2D(KERNEL_SIZE, strides=2, padding="same",
-                                                  name=f"down_{i}_pool"),
+                                                  dtype=policy, name=f"down_{i}_pool"),
                 "residual": conv(width, 1, strides=2, padding="same",
                                  name=f"down_{i}_residual"),
             }
@@ -85,14 +90,14 @@ class UNet(keras.layers.Layer):
                  block["pool"]), shape)
             self.down_blocks.append(block)
 
-        self.upsample = keras.layers.UpSampling2D(2, name="upsample")
+        self.upsample = keras.layers.UpSampling2D(2, dtype=policy, name="upsample")
         self.up_blocks = []
         for i, width in enumerate(reversed(self.filters)):
             block = {
                 "convs": [keras.layers.Conv2DTranspose(width, KERNEL_SIZE, padding="same",
-                                                       name=f"up_{i}_conv_{j}")
+                                                       dtype=policy, name=f"up_{i}_conv_{j}")
                           for j in range(2)],
-                "norms": [keras.layers.BatchNormalization(name=f"up_{i}_norm_{j}")
+                "norms": [keras.layers.BatchNormalization(dtype=policy, name=f"up_{i}_norm_{j}")
                           for j in range(2)],
                 "residual": conv(width, 1, padding="same", name=f"up_{i}_residual"),
             }
