@@ -8,11 +8,11 @@ Serving ignores) and renamed into place, so a server watching `EXPORT_ROOT/<name
 half of one; the temporaries of a killed export (its process gone) go at the next export.
 
 The graph does all the preprocessing (`preprocess`): the crop is resized to the config's
-crop size; the points are trimmed to max_points or padded to the request's largest count
-(`select_points`, so that the cost follows the points) and moved into the box frame; poses
-and times are re-centred as in hum3dil_tf.data.schema; the model renders the depth image
-itself. Bad requests get an InvalidArgumentError naming the input
-(TF Serving answers it with HTTP 400):
+crop size (hum3dil_tf.crop.resize_crop, as the input pipeline does); the points are trimmed
+to max_points or padded to the request's largest count (`select_points`, so that the cost
+follows the points) and moved into the box frame; poses and times are re-centred as in
+hum3dil_tf.data.schema; the model renders the depth image itself. Bad requests get an
+InvalidArgumentError naming the input (TF Serving answers it with HTTP 400):
   * a wrong rank or inner size (`EnsureShape`), a batch of 0 rows, a batch size that differs
     from image's;
   * a NaN or infinite value in any float input (padding rows of points_vehicle included), a
@@ -42,7 +42,7 @@ import onnxruntime
 import tensorflow as tf
 import tf2onnx
 
-from hum3dil_tf import geometry, serve
+from hum3dil_tf import crop, geometry, serve
 from hum3dil_tf import run as runs
 from hum3dil_tf.model import HUM3DIL  # noqa: F401  (registers the model for load_model)
 
@@ -90,28 +90,6 @@ def check_version(version):
     """ExportError unless version is None (the next free one) or an integer >= 1."""
     if version is not None and not (isinstance(version, int) and version >= 1):
         raise ExportError(f"version: expected an integer >= 1, got {version!r}")
-
-
-def _resize_weights(in_size, out_size):
-    """[out_size, in_size] weights of one axis of tf.image.resize(bilinear, antialias=True):
-    TensorFlow's ScaleAndTranslate with a triangle kernel as wide as max(in/out, 1) input px."""
-    inv_scale = tf.cast(in_size, tf.float32) / out_size
-    kernel_scale = tf.maximum(inv_scale, 1.0)
-    sample = (tf.range(out_size, dtype=tf.float32) + 0.5) * inv_scale
-    source = tf.range(in_size, dtype=tf.float32) + 0.5
-    weights = tf.nn.relu(1.0 - tf.abs(source[None, :] - sample[:, None]) / kernel_scale)
-    return weights / tf.reduce_sum(weights, axis=1, keepdims=True)
-
-
-def resize_crop(image, crop_height_px, crop_width_px):
-    """uint8 crops [B, h, w, 3] -> float32 [B, H, W, 3] in [0, 1], as
-    hum3dil_tf.data.pipeline.resize_crop (antialiased bilinear), written as two matrix products
-    because tf2onnx cannot convert the ScaleAndTranslate op that tf.image.resize uses."""
-    image = tf.image.convert_image_dtype(image, tf.float32)
-    shape = tf.shape(image)
-    rows = _resize_weights(shape[1], crop_height_px)
-    cols = _resize_weights(shape[2], crop_width_px)
-    return tf.einsum("yh,bhwc,xw->byxc", rows, image, cols)
 
 
 def _rotation_error(transform):
@@ -207,7 +185,7 @@ def preprocess(inputs, config):
         inputs["points_vehicle"], inputs["num_points"], config.max_points)
     points_box = geometry.vehicle_to_box(points_vehicle, inputs["box_3d"]) * points_mask[..., None]
     return {
-        "image": resize_crop(inputs["image"], config.crop_height_px, config.crop_width_px),
+        "image": crop.resize_crop(inputs["image"], config.crop_height_px, config.crop_width_px),
         "crop_box": inputs["crop_box"],
         "points_box": points_box,
         "points_mask": points_mask,

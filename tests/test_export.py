@@ -18,8 +18,7 @@ import pytest
 import tensorflow as tf
 
 from conftest import smallest_model_config
-from hum3dil_tf import export, geometry, serve
-from hum3dil_tf.data.pipeline import resize_crop
+from hum3dil_tf import crop, export, geometry, serve
 from hum3dil_tf.model import build_model
 
 TINY = smallest_model_config()
@@ -125,7 +124,7 @@ def test_preprocess_matches_the_input_pipeline():
     batch = _batch(2, MANY)
     inputs = export.preprocess(batch, TINY)
     for i in range(2):
-        np.testing.assert_allclose(inputs["image"][i], resize_crop(batch["image"][i], 16, 8),
+        np.testing.assert_allclose(inputs["image"][i], crop.resize_crop(batch["image"][i], 16, 8),
                                    atol=1e-6)
     rows = np.floor(np.arange(TINY.max_points) * MANY / TINY.max_points).astype(int)
     points_box = geometry.vehicle_to_box(batch["points_vehicle"][:, rows], batch["box_3d"])

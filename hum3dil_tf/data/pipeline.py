@@ -2,8 +2,9 @@
 
 Order, as in tensorflow/models: files -> parallel interleave over the shards -> shuffle ->
 map(decode, AUTOTUNE) -> batch -> prefetch. Decoding parses a record (`schema.parse_example`),
-decodes and resizes the JPEG crop, re-expresses the points and the 3D joints in the box frame
-and shuffles and trims, or zero-pads, the points to max_points with a mask (`sample_points`).
+decodes the JPEG crop and resizes it (`crop.resize_crop`, the serving graph's resize too),
+re-expresses the points and the 3D joints in the box frame and shuffles and trims, or
+zero-pads, the points to max_points with a mask (`sample_points`).
 
 Depth: the pipeline does not build the depth channel. The model renders it (its DepthMap
 layer) from the same `points_box` and calibration it gets here, so training, evaluation and
@@ -52,7 +53,7 @@ import threading
 
 import tensorflow as tf
 
-from hum3dil_tf import geometry
+from hum3dil_tf import crop, geometry
 from hum3dil_tf.camera import CALIBRATION_KEYS, IMAGE_METADATA_KEYS
 from hum3dil_tf.config import TrainConfig
 from hum3dil_tf.data import schema
@@ -192,14 +193,6 @@ def count_records(root, split, info):
                        bad_records.count, tuple(damaged))
 
 
-def resize_crop(image, crop_height_px, crop_width_px):
-    """A crop [h, w, 3] (uint8, or float in [0, 1]) -> float32 [H, W, 3] in [0, 1], bilinear
-    (antialiased when shrinking)."""
-    image = tf.image.convert_image_dtype(image, tf.float32)
-    return tf.image.resize(image, [crop_height_px, crop_width_px], method="bilinear",
-                           antialias=True)
-
-
 def decode_example(serialized, crop_height_px, crop_width_px):
     """One serialized record -> an example: a dict in the vehicle frame.
 
@@ -216,7 +209,7 @@ def decode_example(serialized, crop_height_px, crop_width_px):
     pose_timestamp, shutter, trigger, readout_done = tf.unstack(features["camera/timing"])
     return {
         "id": features["id"],
-        "image": resize_crop(image, crop_height_px, crop_width_px),
+        "image": crop.resize_crop(image, crop_height_px, crop_width_px),
         "crop_box": features["image/crop_box"],
         "points": features["lidar/points"],
         "box_3d": features["box/3d"],
