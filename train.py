@@ -18,6 +18,9 @@ TRAIN_FLAGS = {
     "lambda_2d": ("--lambda", "weight of the 2D reprojection loss (px) against L3D (m), >= 0"),
     "batch_size": ("--batch-size", None),
     "frac_3d": ("--frac-3d", "fraction of each batch with 3D labels (exact)"),
+    "point_buckets": ("--point-buckets", "pad each batch to the smallest of this many point "
+                                         "counts that holds it, batches grouped by point "
+                                         "count (0: pad to the preset's max_points)"),
     "epochs": ("--epochs", None),
     "steps_per_epoch": ("--steps-per-epoch", "0: one pass over the train split"),
     "learning_rate": ("--lr", None),
@@ -57,6 +60,9 @@ def parse_args(parser, argv=None):
         parser.error("argument --resume: needs --out, the run folder to continue")
     train_config = cli.config_from_flags(parser, configs.TrainConfig, args, TRAIN_FLAGS)
     model_config = configs.get_preset(args.preset).seeded_from(train_config)
+    if train_config.point_buckets > model_config.max_points:
+        parser.error(f"argument --point-buckets: expected at most the {args.preset} preset's "
+                     f"max_points ({model_config.max_points}), got {train_config.point_buckets}")
     return args, model_config, train_config
 
 

@@ -118,6 +118,9 @@ class TrainConfig(_JsonConfig):
     lambda_2d: float = 0.01  # weight of L2D (px) against L3D (m), >= 0
     batch_size: int = 16
     frac_3d: float = 0.25
+    # Training batches padded to the smallest of this many point counts that holds their
+    # points, grouped by point count (0: every batch padded to max_points): data.pipeline.
+    point_buckets: int = 8
     epochs: int = 50
     steps_per_epoch: int = 0  # 0: one pass over the train split per epoch
     learning_rate: float = 1e-4
@@ -129,7 +132,7 @@ class TrainConfig(_JsonConfig):
     def __post_init__(self):
         if self.precision not in PRECISIONS:
             raise ValueError(f"precision: expected one of {PRECISIONS}, got {self.precision!r}")
-        for field in ("batch_size", "epochs", "steps_per_epoch", "seed"):
+        for field in ("batch_size", "point_buckets", "epochs", "steps_per_epoch", "seed"):
             value = getattr(self, field)
             if not isinstance(value, int) or isinstance(value, bool):
                 raise ValueError(f"{field}: expected an integer, got {value!r}")
@@ -138,6 +141,8 @@ class TrainConfig(_JsonConfig):
             ("lambda_2d", 0 <= self.lambda_2d < float("inf"), "a finite number >= 0"),
             ("batch_size", self.batch_size >= 1, "an integer >= 1"),
             ("frac_3d", 0 <= self.frac_3d <= 1, "a fraction in [0, 1]"),
+            ("point_buckets", self.point_buckets >= 0,
+             "an integer >= 0 (0: batches padded to max_points)"),
             ("epochs", self.epochs >= 1, "an integer >= 1"),
             ("steps_per_epoch", self.steps_per_epoch >= 0,
              "an integer >= 0 (0: one pass over the train split)"),

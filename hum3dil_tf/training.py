@@ -212,8 +212,8 @@ def train(model_config, train_config, data_dir, run_dir, resume=False, strategy_
     for epoch in range(start_epoch, train_config.epochs):
         dataset = pipeline.build_dataset(
             data_dir, "train", model_config, train_config.batch_size, training=True,
-            frac_3d=train_config.frac_3d, augment=train_config.augment,
-            seed=train_config.seed * EPOCH_SEED_STRIDE + epoch)
+            frac_3d=train_config.frac_3d, point_buckets=train_config.point_buckets,
+            augment=train_config.augment, seed=train_config.seed * EPOCH_SEED_STRIDE + epoch)
         model.fit(dataset, validation_data=val_data, initial_epoch=epoch, epochs=epoch + 1,
                   steps_per_epoch=steps, callbacks=callbacks, verbose=verbose)
     history = run.read_history()

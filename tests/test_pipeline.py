@@ -247,6 +247,102 @@ def test_every_batch_holds_the_exact_3d_share(mixed_root, frac_3d):
     assert len(seen) == {0: 10, 8: 6}.get(expected, 16)  # both streams repeat
 
 
+# ---------------------------------------------------------------------------------------
+# point buckets
+
+BUCKETS = 4  # CONFIG.max_points 16: batches of 4, 8, 12 or 16 points (mixed_root: 0, 5 or 16)
+
+
+def bucketed_and_padded(root, config, batch_size, frac_3d, seed):
+    """The first BUCKET_WINDOW_BATCHES batches of the bucketed and the padded datasets."""
+    count = pipeline.BUCKET_WINDOW_BATCHES
+    return [first_batches(pipeline.build_dataset(root, "train", config, batch_size, True,
+                                                 frac_3d=frac_3d, point_buckets=buckets,
+                                                 augment=True, seed=seed), count)
+            for buckets in (BUCKETS, 0)]
+
+
+def padded_to(x, max_points):
+    """x with points_box and points_mask zero-padded to max_points rows."""
+    extra = max_points - x["points_mask"].shape[1]
+    return dict(x, points_box=np.pad(x["points_box"], [(0, 0), (0, extra), (0, 0)]),
+                points_mask=np.pad(x["points_mask"], [(0, 0), (0, extra)]))
+
+
+def test_point_bucket_sizes_end_at_max_points():
+    assert pipeline.point_bucket_sizes(1024, 8) == (128, 256, 384, 512, 640, 768, 896, 1024)
+    assert pipeline.point_bucket_sizes(16, 3) == (6, 11, 16)
+    assert pipeline.point_bucket_sizes(16, 1) == (16,)
+    for buckets in (0, 17):
+        with pytest.raises(ValueError, match="point_buckets: expected 1 to max_points"):
+            pipeline.point_bucket_sizes(16, buckets)
+
+
+@pytest.mark.parametrize("frac_3d", [0.0, 0.375, 1.0])
+def test_bucketed_batches_hold_the_exact_3d_share_at_bucket_sizes(mixed_root, frac_3d):
+    root, _ = mixed_root
+    dataset = pipeline.build_dataset(root, "train", CONFIG, 8, True, frac_3d=frac_3d,
+                                     point_buckets=BUCKETS, seed=1)
+    assert dataset.element_spec[0]["points_box"].shape.as_list() == [8, None, 3]
+    expected = round(frac_3d * 8)
+    sizes = pipeline.point_bucket_sizes(CONFIG.max_points, BUCKETS)
+    seen_sizes = set()
+    for x, y in dataset.take(3 * pipeline.BUCKET_WINDOW_BATCHES).as_numpy_iterator():
+        labelled = has_3d_labels(y)
+        assert labelled.sum() == expected
+        if 0 < expected < 8:
+            np.testing.assert_array_equal(np.flatnonzero(labelled),
+                                          np.arange(expected) * 8 // expected)
+        size = x["points_box"].shape[1]
+        assert x["points_mask"].shape == (8, size)
+        # The smallest bucket that holds the batch's largest example.
+        largest = x["points_mask"].sum(axis=1).max()
+        assert size == min(s for s in sizes if s >= largest)
+        seen_sizes.add(size)
+    assert seen_sizes == {4, 8, 16}  # windows group the 0-, 5- and 16-point examples
+
+
+def test_bucketed_batches_hold_the_padded_batches_examples_and_points(mixed_root):
+    root, _ = mixed_root
+    bucketed, padded = bucketed_and_padded(root, CONFIG, 8, 0.375, seed=2)
+
+    def examples(batches):
+        """Each example of batches as bytes of all its values, points padded to max_points."""
+        rows = []
+        for x, y in batches:
+            x = padded_to(x, CONFIG.max_points)
+            for i in range(len(x["points_mask"])):
+                rows.append(b"".join(np.ascontiguousarray(values[key][i]).tobytes()
+                                     for values in (x, y) for key in sorted(values)))
+        return sorted(rows)
+
+    assert examples(bucketed) == examples(padded)
+    assert any(x["points_mask"].shape[1] < CONFIG.max_points for x, _ in bucketed)
+
+
+@pytest.mark.parametrize("backbone", ["transformer", "pointnet", "pointnet++"])
+def test_a_model_gives_the_same_loss_on_a_bucketed_batch(mixed_root, backbone):
+    from conftest import tiny_model_config
+
+    from hum3dil_tf import losses
+    from hum3dil_tf.model import build_model
+
+    root, _ = mixed_root
+    config = tiny_model_config(crop_height_px=16, crop_width_px=8, max_points=16,
+                               backbone=backbone)
+    bucketed, _ = bucketed_and_padded(root, config, 8, 0.375, seed=3)
+    x, y = min(bucketed, key=lambda batch: batch[0]["points_mask"].shape[1])
+    assert x["points_mask"].shape[1] < config.max_points
+    model = build_model(config)
+    loss = losses.HUM3DILLoss()
+    outputs = [model(inputs, training=True) for inputs in (x, padded_to(x, config.max_points))]
+    for key in ("keypoints_3d_box", "keypoints_2d"):
+        np.testing.assert_allclose(outputs[0][key], outputs[1][key], rtol=1e-5, atol=1e-5)
+    terms = [loss.terms(y, output) for output in outputs]
+    for key in terms[0]:
+        np.testing.assert_allclose(terms[0][key], terms[1][key], rtol=1e-5, atol=1e-6)
+
+
 def test_num_3d_per_batch_rounds_halves_up():
     assert pipeline.num_3d_per_batch(0.25, 16) == 4
     assert pipeline.num_3d_per_batch(0.5, 3) == 2
@@ -390,5 +486,7 @@ def test_bad_arguments_get_clear_errors(tmp_path, mixed_root):
         pipeline.build_dataset(root, "train", CONFIG, 0, True)
     with pytest.raises(ValueError, match="frac_3d"):
         pipeline.build_dataset(root, "train", CONFIG, 4, True, frac_3d=1.5)
+    with pytest.raises(ValueError, match="point_buckets"):
+        pipeline.build_dataset(root, "train", CONFIG, 4, True, point_buckets=17)
     with pytest.raises(ValueError, match="augment"):
         pipeline.build_dataset(root, "test", CONFIG, 4, False, augment=True)

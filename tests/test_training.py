@@ -126,6 +126,9 @@ def test_data_is_counted_once_and_checked_before_training(synthetic_data, tmp_pa
     (["--steps-per-epoch", "-1"], "argument --steps-per-epoch: steps_per_epoch"),
     (["--batch-size", "0"], "argument --batch-size: batch_size"),
     (["--frac-3d", "1.5"], "argument --frac-3d: frac_3d"),
+    (["--point-buckets", "-1"], "argument --point-buckets: point_buckets: expected an integer"),
+    (["--preset", "small", "--point-buckets", "257"],
+     "argument --point-buckets: expected at most the small preset's max_points (256), got 257"),
     (["--seed", "-1"], "argument --seed: seed"),
     (["--synthetic-examples", "0"], "argument --synthetic-examples: expected an integer >= 1"),
     (["--data", "/nonexistent"], "argument --data: /nonexistent: no such folder"),
@@ -144,9 +147,9 @@ def test_train_cli_flags_take_the_config_defaults_and_one_seed():
     _, model_config, train_config = train_cli.parse_args(parser, [])
     assert (model_config, train_config) == (get_preset("paper"), TrainConfig())
     _, model_config, train_config = train_cli.parse_args(
-        parser, ["--seed", "3", "--lambda", "0.5", "--augment"])
+        parser, ["--seed", "3", "--lambda", "0.5", "--augment", "--point-buckets", "0"])
     assert model_config == dataclasses.replace(get_preset("paper"), seed=3)
-    assert train_config == TrainConfig(seed=3, lambda_2d=0.5, augment=True)
+    assert train_config == TrainConfig(seed=3, lambda_2d=0.5, augment=True, point_buckets=0)
 
 
 def test_train_cli_reports_data_and_generation_errors_in_one_line(tmp_path, capsys,

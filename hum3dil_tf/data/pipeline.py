@@ -22,6 +22,19 @@ augmentation (`augment.augment_example`). Random choices are stateless, drawn fr
 datasets built with the same seed give the same batches (iterating one dataset object a
 second time reshuffles, as tf.data does).
 
+Point buckets (training, `point_buckets` K > 0): a batch is padded to the smallest of K point
+counts (`point_bucket_sizes`) that holds its largest example, not to max_points, so that a
+step costs what its points cost and tf.function sees at most K shapes. Batches are grouped by
+point count BUCKET_WINDOW_BATCHES at a time: each stream draws the examples of that many
+batches at once, sorts them by point count (stable) and deals them out in order, n3 and
+B - n3 a batch, so batch j holds the j-th slice of each stream's sorted examples; the batches
+of a window then come in a random order. Every batch keeps its exact 3D count and slots, and
+a window holds the same examples, with the same sampled points, as the same number of padded
+batches drawn with the same seed (only the trailing zero rows differ). tf.data's
+bucket_by_sequence_length groups each stream on its own, so the 3D and 2D batches of one
+bucket would come at each stream's own rate and could not be paired without a queue or
+reweighting.
+
 Evaluation (`training=False`): one pass in a fixed order (a record from each shard in turn,
 shards in file order), no shuffle, no augmentation; the last batch may be smaller. x also
 holds METADATA_KEYS, which the model ignores: `id` (string [B]), `num_points` (int32 [B],
@@ -65,6 +78,7 @@ UNCHANGED_INPUT_KEYS = ("image", "crop_box", "box_3d", *CALIBRATION_KEYS, *IMAGE
 METADATA_KEYS = ("id", "num_points", "box_2d")
 
 SHARDS_READ_AT_ONCE = 8
+BUCKET_WINDOW_BATCHES = 16  # batches grouped by point count at a time (point_buckets)
 REASON_CHARS = 200
 
 _log = logging.getLogger(__name__)
@@ -264,8 +278,18 @@ def num_3d_per_batch(frac_3d, batch_size):
     return int(math.floor(frac_3d * batch_size + 0.5))
 
 
+def point_bucket_sizes(max_points, num_buckets):
+    """The point counts a bucketed training batch is padded to: ceil(i * max_points / K) for
+    i = 1..K (K = num_buckets), ending at max_points. ValueError unless 1 <= K <= max_points."""
+    if not 1 <= num_buckets <= max_points:
+        raise ValueError(f"point_buckets: expected 1 to max_points ({max_points}) buckets, got "
+                         f"{num_buckets}")
+    return tuple(-(-i * max_points // num_buckets) for i in range(1, num_buckets + 1))
+
+
 def build_dataset(root, split, config, batch_size, training, *, frac_3d=TrainConfig.frac_3d,
-                  augment=False, seed=None, bad_records=None, shuffle_buffer=1024):
+                  point_buckets=0, augment=False, seed=None, bad_records=None,
+                  shuffle_buffer=1024):
     """(x, y) batches of split `split` of the dataset folder `root` (module docstring).
 
     Args:
@@ -276,6 +300,9 @@ def build_dataset(root, split, config, batch_size, training, *, frac_3d=TrainCon
       training: True for endless shuffled batches with the exact 3D ratio; False for one
         ordered pass that keeps `id` and `num_points`.
       frac_3d: share of 3D-labelled examples in each training batch (0 and 1 allowed).
+      point_buckets: training only: 0 pads every batch to max_points; K > 0 pads each to the
+        smallest of point_bucket_sizes(max_points, K) that holds its points, in batches
+        grouped by point count (module docstring). Evaluation ignores it.
       augment: training only: flip, point jitter and colour jitter (augment.augment_example).
       seed: None, or an int that makes shuffling, sampling and augmentation repeatable
         (evaluation: an example's point sample depends only on seed and its id).
@@ -285,7 +312,8 @@ def build_dataset(root, split, config, batch_size, training, *, frac_3d=TrainCon
 
     Raises:
       FileNotFoundError: no shards in root/split.
-      ValueError: batch_size < 1, frac_3d outside [0, 1], or augment without training.
+      ValueError: batch_size < 1, frac_3d outside [0, 1], point_buckets outside
+        [0, max_points], or augment without training.
     """
     if batch_size < 1:
         raise ValueError(f"batch_size: expected >= 1, got {batch_size}")
@@ -295,12 +323,15 @@ def build_dataset(root, split, config, batch_size, training, *, frac_3d=TrainCon
         raise ValueError("augment: augmentation is for training only (training=False)")
     if bad_records is not None and training:
         raise ValueError("bad_records: training streams do not count; use count_records")
+    if point_buckets and training:
+        bucket_sizes = point_bucket_sizes(config.max_points, point_buckets)
     files = _split_files(root, split)
     if not training:
         return _evaluation_batches(files, config, batch_size, seed, bad_records)
 
     num_3d = num_3d_per_batch(frac_3d, batch_size)
     num_2d = batch_size - num_3d
+    window = BUCKET_WINDOW_BATCHES if point_buckets else 1
     streams = []
     for has_3d, size in ((True, num_3d), (False, num_2d)):
         if not size:
@@ -309,17 +340,53 @@ def build_dataset(root, split, config, batch_size, training, *, frac_3d=TrainCon
         missing = (f"{root}/{split} has no usable {kind} examples, but frac_3d={frac_3d} puts "
                    f"{size} of them in every batch of {batch_size}")
         stream_seed = None if seed is None else seed + int(has_3d)
-        streams.append(_training_stream(files, has_3d, size, config, augment, stream_seed,
-                                        shuffle_buffer, missing))
-    if len(streams) == 1:
-        batches = streams[0]
-    else:
-        order = _mixed_order(num_3d, batch_size)
-        batches = tf.data.Dataset.zip(tuple(streams)).map(
-            lambda batch_3d, batch_2d: tf.nest.map_structure(
-                lambda a, b: tf.gather(tf.concat([a, b], 0), order), batch_3d, batch_2d),
-            num_parallel_calls=tf.data.AUTOTUNE)
+        streams.append(_training_stream(files, has_3d, size * window, config, augment,
+                                        stream_seed, shuffle_buffer, missing))
+    order = _mixed_order(num_3d, batch_size) if len(streams) == 2 else list(range(batch_size))
+    if not point_buckets:
+        batches = streams[0] if len(streams) == 1 else tf.data.Dataset.zip(tuple(streams)).map(
+            lambda *parts: _mix(parts, order), num_parallel_calls=tf.data.AUTOTUNE)
+        return batches.prefetch(tf.data.AUTOTUNE)
+
+    window_seeds = tf.data.Dataset.random(seed=None if seed is None else seed + 2).batch(2)
+    windows = tf.data.Dataset.zip((tuple(streams), window_seeds)).map(
+        lambda parts, window_seed: _batches_by_points(parts, window, order, window_seed),
+        num_parallel_calls=tf.data.AUTOTUNE)
+    batches = windows.unbatch().map(lambda x, y: _pad_to_bucket(x, y, bucket_sizes),
+                                    num_parallel_calls=tf.data.AUTOTUNE)
     return batches.prefetch(tf.data.AUTOTUNE)
+
+
+def _mix(parts, order):
+    """One batch (x, y) from a batch of each stream: concatenated, then gathered by order."""
+    return tf.nest.map_structure(lambda *tensors: tf.gather(tf.concat(tensors, 0), order),
+                                 *parts)
+
+
+def _batches_by_points(parts, window, order, seed):
+    """(x, y) of `window` batches [window, B, ...] from each stream's draw of window * n
+    examples: each stream's examples sorted by point count and dealt n a batch (batch j gets
+    the j-th n of each), the batches mixed by order, then shuffled with the stateless seed."""
+    def deal(part):
+        ranks = tf.argsort(tf.reduce_sum(part[0]["points_mask"], axis=-1), stable=True)
+        return tf.nest.map_structure(
+            lambda t: tf.reshape(tf.gather(t, ranks), [window, -1, *t.shape[1:]]), part)
+
+    dealt = [deal(part) for part in parts]
+    batches = tf.nest.map_structure(
+        lambda *tensors: tf.gather(tf.concat(tensors, 1), order, axis=1), *dealt)
+    shuffled = tf.random.experimental.stateless_shuffle(tf.range(window), seed)
+    return tf.nest.map_structure(lambda t: tf.gather(t, shuffled), batches)
+
+
+def _pad_to_bucket(x, y, bucket_sizes):
+    """A batch whose points are padded to max_points -> the same padded to the smallest of
+    bucket_sizes that holds its largest point count (only zero rows are cut)."""
+    largest = tf.cast(tf.reduce_max(tf.reduce_sum(x["points_mask"], axis=-1)), tf.int32)
+    sizes = tf.constant(bucket_sizes, tf.int32)
+    size = sizes[tf.searchsorted(sizes, largest[None])[0]]
+    return dict(x, points_box=x["points_box"][:, :size],
+                points_mask=x["points_mask"][:, :size]), y
 
 
 def _mixed_order(num_3d, batch_size):

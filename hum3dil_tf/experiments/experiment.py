@@ -85,7 +85,8 @@ def seconds_per_step(model_config, train_config, data_dir, timed_steps=20):
                   loss=losses.HUM3DILLoss(train_config.lambda_2d))
     dataset = pipeline.build_dataset(
         data_dir, "train", model_config, train_config.batch_size, training=True,
-        frac_3d=train_config.frac_3d, augment=train_config.augment, seed=train_config.seed)
+        frac_3d=train_config.frac_3d, point_buckets=train_config.point_buckets,
+        augment=train_config.augment, seed=train_config.seed)
     model.fit(dataset, steps_per_epoch=WARMUP_STEPS, epochs=1, verbose=0)
     start = time.perf_counter()
     model.fit(dataset, steps_per_epoch=timed_steps, epochs=1, verbose=0)
