@@ -11,10 +11,10 @@ Runtimes (RUNTIMES), all on the same randomly initialised model:
   onnxruntime  its tf2onnx conversion on ONNX Runtime's CPU execution provider
 and PADDED, xla with the point tokens padded to max_points (the fixed-size computation).
 keras and xla take the model's input dict (docs/CONTRACTS.md), made beforehand by the serving
-graph's own preprocessing (hum3dil_tf.export.preprocess, which keeps as many point tokens as
-the request's largest point count, up to max_points); saved_model and onnxruntime take the raw
-serving inputs. The inputs are pedestrians from the packaged rig (hum3dil_tf.serve.rig_rows)
-with --points LiDAR points each.
+graph's own preprocessing (hum3dil_tf.serve.signature.preprocess, which keeps as many point
+tokens as the request's largest point count, up to max_points); saved_model and onnxruntime
+take the raw serving inputs. The inputs are pedestrians from the packaged rig
+(hum3dil_tf.serve.testing.rig_rows) with --points LiDAR points each.
 
 Latency: batch 1, --repeats calls, median and 90th percentile. Throughput: batch --batch,
 examples/s over the median of --batch-repeats calls.
@@ -43,7 +43,10 @@ import onnxruntime
 import tensorflow as tf
 
 from benchmarks import common
-from hum3dil_tf import export, serve
+from hum3dil_tf import export
+from hum3dil_tf.serve import signature
+from hum3dil_tf.serve.rows import stack_rows
+from hum3dil_tf.serve.testing import rig_rows
 from hum3dil_tf.config import get_preset
 from hum3dil_tf.model import build_model
 
@@ -58,19 +61,18 @@ OUTPUT_M, OUTPUT_PX = "keypoints_3d", "keypoints_2d"  # (m), (px)
 
 
 def serving_inputs(config, batch_size, num_points, seed=0):
-    """Serving inputs (NumPy, hum3dil_tf.serve.INPUT_SPECS) of batch_size rig pedestrians with
-    num_points points each and crops of twice the model's crop size."""
-    rows = serve.rig_rows(batch_size, num_points,
-                          image_size_px=(2 * config.crop_height_px, 2 * config.crop_width_px),
-                          seed=seed)
-    return serve.stack_rows(rows)
+    """Serving inputs (NumPy, hum3dil_tf.serve.signature.INPUT_SPECS) of batch_size rig
+    pedestrians with num_points points each and crops of twice the model's crop size."""
+    rows = rig_rows(batch_size, num_points,
+                    image_size_px=(2 * config.crop_height_px, 2 * config.crop_width_px), seed=seed)
+    return stack_rows(rows)
 
 
 def model_inputs(config, serving, pad_to=None):
     """The model's input dict made by the serving graph's preprocessing (as many point tokens
     as the largest point count, up to max_points); with pad_to, the point tokens padded with
     masked rows to pad_to."""
-    inputs = export.preprocess({k: tf.constant(v) for k, v in serving.items()}, config)
+    inputs = signature.preprocess({k: tf.constant(v) for k, v in serving.items()}, config)
     if pad_to is not None:
         extra = [[0, 0], [0, pad_to - inputs["points_box"].shape[1]]]
         inputs.update(points_box=tf.pad(inputs["points_box"], extra + [[0, 0]]),
@@ -143,8 +145,8 @@ def xla_runner(model):
 
 def saved_model_runner(saved_model_dir):
     """serving inputs -> outputs (NumPy) through the SavedModel's serving_default."""
-    signature = tf.saved_model.load(saved_model_dir).signatures[serve.SIGNATURE_NAME]
-    return lambda inputs: {k: v.numpy() for k, v in signature(
+    served = tf.saved_model.load(saved_model_dir).signatures[signature.SIGNATURE_NAME]
+    return lambda inputs: {k: v.numpy() for k, v in served(
         **{name: tf.constant(value) for name, value in inputs.items()}).items()}
 
 
@@ -155,8 +157,8 @@ def onnx_runner(onnx_path):
     options.graph_optimization_level = onnxruntime.GraphOptimizationLevel.ORT_ENABLE_ALL
     session = onnxruntime.InferenceSession(onnx_path, options,
                                            providers=["CPUExecutionProvider"])
-    return lambda inputs: dict(zip(serve.OUTPUT_NAMES,
-                                   session.run(list(serve.OUTPUT_NAMES), inputs)))
+    return lambda inputs: dict(zip(signature.OUTPUT_NAMES,
+                                   session.run(list(signature.OUTPUT_NAMES), inputs)))
 
 
 def _latency_ms(run, inputs, repeats):

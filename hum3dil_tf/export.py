@@ -1,28 +1,15 @@
 """Export a trained HUM3DIL model: a SavedModel that TF Serving loads, and ONNX.
 
 Layout (TF Serving's): `EXPORT_ROOT/<name>/<version>/` holds one SavedModel whose
-`serving_default` signature is hum3dil_tf.serve.INPUT_SPECS -> OUTPUT_SPECS (keypoints_3d,
-keypoints_2d, keypoints_2d_valid); `EXPORT_ROOT/<name>/<version>.onnx` is its ONNX conversion.
-A version is written into a temporary folder beside the target (`.tmp-<pid>-*`, a name TF
-Serving ignores) and renamed into place, so a server watching `EXPORT_ROOT/<name>/` never sees
-half of one; the temporaries of a killed export (its process gone) go at the next export.
+`serving_default` signature is hum3dil_tf.serve.signature's INPUT_SPECS -> OUTPUT_SPECS
+(keypoints_3d, keypoints_2d, keypoints_2d_valid); `EXPORT_ROOT/<name>/<version>.onnx` is its
+ONNX conversion. A version is written into a temporary folder beside the target
+(`.tmp-<pid>-*`, a name TF Serving ignores) and renamed into place, so a server watching
+`EXPORT_ROOT/<name>/` never sees half of one; the temporaries of a killed export (its process
+gone) go at the next export.
 
-The graph does all the preprocessing (`preprocess`): the crop is resized to the config's
-crop size (hum3dil_tf.crop.resize_crop, as the input pipeline does); the points are trimmed
-to max_points or padded to the request's largest count (`select_points`, so that the cost
-follows the points) and moved into the box frame; poses and times are re-centred as in
-hum3dil_tf.data.schema; the model renders the depth image itself. Bad requests get an
-InvalidArgumentError naming the input (TF Serving answers it with HTTP 400):
-  * a wrong rank or inner size (`EnsureShape`), a batch of 0 rows, a batch size that differs
-    from image's;
-  * a NaN or infinite value in any float input (padding rows of points_vehicle included), a
-    float64 value beyond MAX_FLOAT64_INPUT (its float32 difference would overflow);
-  * an extrinsic, pose or frame_pose whose [:3, :3] is not a rotation (a singular one, say);
-  * num_points outside 0..N; a crop box that is empty or does not overlap the image.
-Zero points is a defined request: the model predicts from the image alone (all tokens are
-padding, the depth image is empty). A crop box that overlaps the image only in part is taken
-as given (the crop's pixels are those of the box, e.g. zero-padded beyond the image edge):
-clipping it would no longer match the pixels of the crop.
+The serving function (its request checks and the preprocessing the graph does) is
+hum3dil_tf.serve.signature's; this module writes the artefacts and checks the ONNX one.
 
 ONNX: tf2onnx at opset ONNX_OPSET, with two handlers of our own (ONNX_HANDLERS: Erfc, which
 ONNX lacks, and tf.where as ONNX Where). The ONNX graph keeps the preprocessing but not the
@@ -42,21 +29,15 @@ import onnxruntime
 import tensorflow as tf
 import tf2onnx
 
-from hum3dil_tf import crop, geometry, serve
 from hum3dil_tf import run as runs
 from hum3dil_tf.model import HUM3DIL  # noqa: F401  (registers the model for load_model)
+from hum3dil_tf.serve import rows, signature, testing
 
 ONNX_OPSET = 18  # the first with ScatterND(reduction=min), the depth map's scatter
 # Largest |ONNX Runtime - TensorFlow| accepted, per output (keypoints_2d_valid: joints of a
 # batch whose validity differs). Pixels get 1e-3: near 1000 px one float32 step is 1.2e-4 px,
 # so a few rounding differences already exceed 1e-4 there.
 ONNX_TOLERANCE = {"keypoints_3d": 1e-4, "keypoints_2d": 1e-3, "keypoints_2d_valid": 0}
-TIME_KEYS = ("pose_timestamp", "camera_trigger_time", "camera_readout_done_time")
-TRANSFORM_KEYS = ("extrinsic", "pose", "frame_pose")
-# Largest |R^T R - I| of the rotation part of a TRANSFORM_KEYS input: refuses singular or
-# scaled matrices (the camera model inverts a rotation by transposing it), not rounded ones.
-MAX_ROTATION_ERROR = 1e-2
-MAX_FLOAT64_INPUT = 1e10  # m or s; raw WOD global translations are ~1e4 m, UNIX times ~1.5e9 s
 DEFAULT_EXPORT_ROOT = "saved_models"
 MODEL_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")  # no path separator, no leading dot
 TEMPORARY = re.compile(r"\.tmp-(\d+)-")  # .tmp-<pid>-...: what an export writes before renaming
@@ -90,122 +71,6 @@ def check_version(version):
     """ExportError unless version is None (the next free one) or an integer >= 1."""
     if version is not None and not (isinstance(version, int) and version >= 1):
         raise ExportError(f"version: expected an integer >= 1, got {version!r}")
-
-
-def _rotation_error(transform):
-    """max |R^T R - I| [B] of the rotation parts R of transforms [B, 4, 4]."""
-    rotation = transform[:, :3, :3]
-    gram = tf.linalg.matmul(rotation, rotation, transpose_a=True)
-    return tf.reduce_max(tf.abs(gram - tf.eye(3, dtype=gram.dtype)), axis=[1, 2])
-
-
-def _check_inputs(inputs):
-    """inputs with shapes, batch sizes, finiteness and ranges checked (else InvalidArgumentError
-    naming the input)."""
-    checked = {name: tf.ensure_shape(inputs[name], spec.shape, name=name)
-               for name, spec in serve.INPUT_SPECS.items()}
-    batch = tf.shape(checked["image"])[0]
-    checks = [tf.debugging.assert_positive(
-        batch, message="image: expected a batch of at least 1 row (B >= 1)")]
-    for name, value in checked.items():
-        checks.append(tf.debugging.assert_equal(
-            tf.shape(value)[0], batch, message=f"{name}: batch size differs from image's"))
-        if value.dtype == tf.float64:  # one check: NaN fails the comparison too
-            checks.append(tf.debugging.assert_less_equal(
-                tf.abs(value), tf.constant(MAX_FLOAT64_INPUT, tf.float64),
-                message=f"{name}: expected finite values within +-{MAX_FLOAT64_INPUT:g} "
-                        f"(m or s)"))
-        elif value.dtype.is_floating:
-            checks.append(tf.debugging.assert_all_finite(
-                value, message=f"{name}: expected finite values"))
-    for name in TRANSFORM_KEYS:
-        rotation_error = _rotation_error(checked[name])
-        checks.append(tf.debugging.assert_less_equal(
-            rotation_error, tf.constant(MAX_ROTATION_ERROR, rotation_error.dtype),
-            message=f"{name}: expected a rigid transform, its [:3, :3] a rotation "
-                    f"(|R^T R - I| <= {MAX_ROTATION_ERROR:g}; a singular one is refused)"))
-    image_shape = tf.shape(checked["image"])
-    checks.append(tf.debugging.assert_positive(
-        image_shape[1] * image_shape[2], message="image: expected a crop of at least 1 x 1 px"))
-    count = checked["num_points"]
-    checks.append(tf.debugging.assert_non_negative(
-        count, message="num_points: expected 0 <= num_points"))
-    checks.append(tf.debugging.assert_less_equal(
-        count, tf.shape(checked["points_vehicle"])[1],
-        message="num_points: expected num_points <= N, the rows of points_vehicle [B, N, 3]"))
-    for name in ("width", "height"):
-        checks.append(tf.debugging.assert_positive(
-            checked[name], message=f"{name}: expected the full image size in px, > 0"))
-    crop_box = checked["crop_box"]
-    image_size_px = tf.cast(tf.stack([checked["width"], checked["height"]], -1), tf.float32)
-    checks.append(tf.debugging.assert_less(
-        crop_box[:, :2], crop_box[:, 2:],
-        message="crop_box: expected x_min < x_max and y_min < y_max"))
-    checks.append(tf.debugging.assert_positive(
-        tf.minimum(crop_box[:, 2:], image_size_px) - tf.maximum(crop_box[:, :2], 0.0),
-        message="crop_box: expected a box that overlaps the image [0, width] x [0, height]"))
-    with tf.control_dependencies(checks):
-        return {name: tf.identity(value) for name, value in checked.items()}
-
-
-def select_points(points_vehicle, num_points, max_points):
-    """Deterministic trim or pad of points [B, N, 3] with counts [B] to T rows, where
-    T = min(largest count, max_points), at least 1: the cost of a request follows its points.
-
-    A row with count <= max_points keeps its points in order, zero-padded; a row with more
-    keeps max_points of them evenly spread over its valid rows (row floor(i * count / max_points)
-    for i = 0..max_points-1). The model's outputs do not depend on T: padding tokens are masked.
-    Returns (points [B, T, 3], mask float32 [B, T]).
-    """
-    count = tf.cast(num_points, tf.int64)[:, None]
-    tokens = tf.maximum(tf.minimum(tf.reduce_max(count), max_points), 1)
-    slots = tf.range(tokens)[None, :]
-    rows = tf.where(count > max_points, slots * count // max_points, slots)
-    mask = tf.cast(slots < tf.minimum(count, max_points), tf.float32)
-    padded = tf.pad(points_vehicle, [[0, 0], [0, 1], [0, 0]])  # a row to gather when N is 0
-    return tf.gather(padded, rows, batch_dims=1) * mask[..., None], mask
-
-
-def recentre(inputs):
-    """Poses and times (float64) re-centred as hum3dil_tf.data.schema does, cast to float32:
-    the frame's vehicle at the global origin, times relative to pose_timestamp."""
-    origin = inputs["frame_pose"][:, :3, 3]
-    shift = tf.pad(origin[:, :, None], [[0, 0], [0, 1], [3, 0]])  # [B, 4, 4], last column
-    out = {"frame_pose": inputs["frame_pose"] - shift, "pose": inputs["pose"] - shift,
-           "shutter": inputs["shutter"]}
-    for name in TIME_KEYS:
-        out[name] = inputs[name] - inputs["pose_timestamp"]
-    return {name: tf.cast(value, tf.float32) for name, value in out.items()}
-
-
-def preprocess(inputs, config):
-    """Serving inputs (hum3dil_tf.serve.INPUT_SPECS) -> the model's input dict (CONTRACTS.md)."""
-    inputs = _check_inputs(inputs)
-    points_vehicle, points_mask = select_points(
-        inputs["points_vehicle"], inputs["num_points"], config.max_points)
-    points_box = geometry.vehicle_to_box(points_vehicle, inputs["box_3d"]) * points_mask[..., None]
-    return {
-        "image": crop.resize_crop(inputs["image"], config.crop_height_px, config.crop_width_px),
-        "crop_box": inputs["crop_box"],
-        "points_box": points_box,
-        "points_mask": points_mask,
-        "box_3d": inputs["box_3d"],
-        "intrinsic": inputs["intrinsic"],
-        "extrinsic": inputs["extrinsic"],
-        "width": tf.cast(inputs["width"], tf.float32),
-        "height": tf.cast(inputs["height"], tf.float32),
-        "rolling_shutter_direction": inputs["rolling_shutter_direction"],
-        "velocity": inputs["velocity"],
-        **recentre(inputs),
-    }
-
-
-def serving_outputs(model, inputs):
-    """The `serving_default` function: hum3dil_tf.serve.INPUT_SPECS inputs ->
-    {keypoints_3d [B, 14, 3] (vehicle frame, m), keypoints_2d [B, 14, 2] (full-image px),
-    keypoints_2d_valid [B, 14] bool (the projection is valid)}."""
-    outputs = model(preprocess(inputs, model.config), training=False)
-    return {name: outputs[name] for name in serve.OUTPUT_NAMES}
 
 
 def next_version(model_dir):
@@ -277,8 +142,9 @@ def save_serving_model(model, model_dir, version=None, force=False):
     try:
         archive = keras.export.ExportArchive()
         archive.track(model)
-        archive.add_endpoint(serve.SIGNATURE_NAME, functools.partial(serving_outputs, model),
-                             input_signature=[serve.INPUT_SPECS])
+        archive.add_endpoint(signature.SIGNATURE_NAME,
+                             functools.partial(signature.serving_outputs, model),
+                             input_signature=[signature.INPUT_SPECS])
         archive.write_out(temporary, verbose=False)
         _move_into_place(temporary, target, force)
     finally:
@@ -308,7 +174,7 @@ def save_onnx(saved_model_dir, onnx_path, opset=ONNX_OPSET):
     Raises ValueError naming the ops when tf2onnx leaves some unconverted."""
     loaded = tf.saved_model.load(saved_model_dir)  # kept alive: it owns the variables
     model_proto, _ = tf2onnx.convert.from_function(
-        getattr(loaded, serve.SIGNATURE_NAME), input_signature=[serve.INPUT_SPECS],
+        getattr(loaded, signature.SIGNATURE_NAME), input_signature=[signature.INPUT_SPECS],
         opset=opset, custom_op_handlers=ONNX_HANDLERS)
     try:
         onnx.checker.check_model(model_proto)
@@ -324,17 +190,18 @@ def save_onnx(saved_model_dir, onnx_path, opset=ONNX_OPSET):
 
 def onnx_differences(saved_model_dir, onnx_path, batches):
     """{output name: largest |ONNX Runtime - TensorFlow|} over batches (serving input dicts,
-    hum3dil_tf.serve.check_dtypes); NaN when either gives a NaN. For keypoints_2d_valid, the
-    number of joints whose validity differs."""
-    signature = tf.saved_model.load(saved_model_dir).signatures[serve.SIGNATURE_NAME]
+    hum3dil_tf.serve.signature.check_dtypes); NaN when either gives a NaN. For
+    keypoints_2d_valid, the number of joints whose validity differs."""
+    served = tf.saved_model.load(saved_model_dir).signatures[signature.SIGNATURE_NAME]
     session = onnxruntime.InferenceSession(onnx_path, providers=["CPUExecutionProvider"])
-    largest = dict.fromkeys(serve.OUTPUT_NAMES, 0.0)
+    largest = dict.fromkeys(signature.OUTPUT_NAMES, 0.0)
     for batch in batches:
-        serve.check_dtypes(batch)
-        expected = signature(**{name: tf.constant(value) for name, value in batch.items()})
-        actual = dict(zip(serve.OUTPUT_NAMES, session.run(list(serve.OUTPUT_NAMES), batch)))
-        for name in serve.OUTPUT_NAMES:
-            if serve.OUTPUT_SPECS[name].dtype == tf.bool:
+        signature.check_dtypes(batch)
+        expected = served(**{name: tf.constant(value) for name, value in batch.items()})
+        actual = dict(zip(signature.OUTPUT_NAMES,
+                          session.run(list(signature.OUTPUT_NAMES), batch)))
+        for name in signature.OUTPUT_NAMES:
+            if signature.OUTPUT_SPECS[name].dtype == tf.bool:
                 difference = np.sum(actual[name] != expected[name].numpy())
             else:
                 difference = np.max(np.abs(actual[name] - expected[name].numpy()))
@@ -345,13 +212,13 @@ def onnx_differences(saved_model_dir, onnx_path, batches):
 def check_batches(config, data=None, num_examples=4):
     """Serving input batches to compare ONNX with TensorFlow on: the first num_examples of the
     dataset folder data's test split, one batch each (crops differ in size); without data,
-    two batches from the packaged rig (hum3dil_tf.serve.rig_rows), one of them with more
-    points than config.max_points."""
+    two batches from the packaged rig (hum3dil_tf.serve.testing.rig_rows), one of them with
+    more points than config.max_points."""
     if data is not None:
-        return [serve.stack_rows([serve.inputs_from_example(example)])
-                for example in serve.read_examples(data, "test", num_examples)]
-    return [serve.stack_rows(serve.rig_rows(1, config.max_points // 2, seed=0)),
-            serve.stack_rows(serve.rig_rows(3, config.max_points + 100, seed=1))]
+        return [rows.stack_rows([rows.inputs_from_example(example)])
+                for example in rows.read_examples(data, "test", num_examples)]
+    return [rows.stack_rows(testing.rig_rows(1, config.max_points // 2, seed=0)),
+            rows.stack_rows(testing.rig_rows(3, config.max_points + 100, seed=1))]
 
 
 def export(checkpoint=None, run=None, export_root=DEFAULT_EXPORT_ROOT, name="hum3dil",
@@ -371,7 +238,7 @@ def export(checkpoint=None, run=None, export_root=DEFAULT_EXPORT_ROOT, name="hum
     model = load_model(checkpoint, run)
     model_dir = os.path.join(export_root, name)
     saved_model_dir = save_serving_model(model, model_dir, version, force)
-    report = {"saved_model": saved_model_dir, "signature": serve.SIGNATURE_NAME}
+    report = {"saved_model": saved_model_dir, "signature": signature.SIGNATURE_NAME}
     if not onnx:
         return report
     if data is None and run is not None:

@@ -18,8 +18,12 @@ import pytest
 import tensorflow as tf
 
 from conftest import smallest_model_config
-from hum3dil_tf import crop, export, geometry, serve
+from hum3dil_tf import crop, export, geometry
 from hum3dil_tf.model import build_model
+from hum3dil_tf.serve.rows import stack_rows
+from hum3dil_tf.serve.signature import (INPUT_SPECS, OUTPUT_NAMES, OUTPUT_SPECS, SIGNATURE_NAME,
+                                        check_dtypes, preprocess, select_points)
+from hum3dil_tf.serve.testing import rig_rows
 
 TINY = smallest_model_config()
 FEW, MANY = 7, TINY.max_points + 9  # point counts below and above max_points
@@ -62,11 +66,11 @@ def saved_model_dir(checkpoint, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def signature(saved_model_dir):
-    return tf.saved_model.load(saved_model_dir).signatures[serve.SIGNATURE_NAME]
+    return tf.saved_model.load(saved_model_dir).signatures[SIGNATURE_NAME]
 
 
 def _batch(count, num_points, seed=0):
-    return serve.stack_rows(serve.rig_rows(count, num_points, CROP_PX, seed=seed))
+    return stack_rows(rig_rows(count, num_points, CROP_PX, seed=seed))
 
 
 def _call(signature, batch, **changes):
@@ -76,7 +80,7 @@ def _call(signature, batch, **changes):
 
 def _assert_outputs_close(actual, expected, tolerance=None):
     """Every output of actual as expected's: equal validity, coordinates within TOLERANCE."""
-    for name in serve.OUTPUT_NAMES:
+    for name in OUTPUT_NAMES:
         if name == "keypoints_2d_valid":
             np.testing.assert_array_equal(actual[name], expected[name])
         else:
@@ -89,9 +93,9 @@ def _specs(specs):
 
 
 def test_signature_has_named_inputs_and_outputs(signature):
-    assert _specs(signature.structured_input_signature[1]) == _specs(serve.INPUT_SPECS)
-    assert _specs(signature.structured_outputs) == _specs(serve.OUTPUT_SPECS)
-    assert _specs(serve.OUTPUT_SPECS) == {
+    assert _specs(signature.structured_input_signature[1]) == _specs(INPUT_SPECS)
+    assert _specs(signature.structured_outputs) == _specs(OUTPUT_SPECS)
+    assert _specs(OUTPUT_SPECS) == {
         "keypoints_3d": (tf.float32, [None, 14, 3]), "keypoints_2d": (tf.float32, [None, 14, 2]),
         "keypoints_2d_valid": (tf.bool, [None, 14])}
 
@@ -100,9 +104,9 @@ def test_signature_has_named_inputs_and_outputs(signature):
 @pytest.mark.parametrize("num_points", [FEW, MANY])
 def test_saved_model_matches_keras_model(model, signature, batch_size, num_points):
     batch = _batch(batch_size, num_points, seed=batch_size)
-    outputs = model(export.preprocess(batch, model.config), training=False)
+    outputs = model(preprocess(batch, model.config), training=False)
     served = _call(signature, batch)
-    for name in serve.OUTPUT_NAMES:
+    for name in OUTPUT_NAMES:
         assert served[name].shape == (batch_size, *outputs[name].shape[1:])
     _assert_outputs_close(served, outputs)
     assert served["keypoints_2d_valid"].all()  # the rig's pedestrians are in view
@@ -122,7 +126,7 @@ def _recentred(batch):
 
 def test_preprocess_matches_the_input_pipeline():
     batch = _batch(2, MANY)
-    inputs = export.preprocess(batch, TINY)
+    inputs = preprocess(batch, TINY)
     for i in range(2):
         np.testing.assert_allclose(inputs["image"][i], crop.resize_crop(batch["image"][i], 16, 8),
                                    atol=1e-6)
@@ -144,19 +148,19 @@ def test_raw_and_recentred_poses_give_the_same_answer(signature):
 
 def test_select_points_keeps_valid_rows_and_pads_to_the_largest_count():
     points = tf.reshape(tf.range(2 * 50 * 3, dtype=tf.float32), [2, 50, 3]) + 1.0
-    selected, mask = export.select_points(points, tf.constant([3, 50]), max_points=8)
+    selected, mask = select_points(points, tf.constant([3, 50]), max_points=8)
     np.testing.assert_array_equal(mask[0], [1, 1, 1, 0, 0, 0, 0, 0])
     np.testing.assert_array_equal(selected[0, :3], points[0, :3])
     np.testing.assert_array_equal(selected[0, 3:], 0.0)
     np.testing.assert_array_equal(mask[1], 1.0)
     np.testing.assert_array_equal(selected[1], tf.gather(points[1], [0, 6, 12, 18, 25, 31, 37, 43]))
     # Counts below max_points: T = the largest count, however many rows were sent.
-    few, few_mask = export.select_points(points, tf.constant([3, 5]), max_points=8)
+    few, few_mask = select_points(points, tf.constant([3, 5]), max_points=8)
     np.testing.assert_array_equal(few_mask, [[1, 1, 1, 0, 0], [1, 1, 1, 1, 1]])
     np.testing.assert_array_equal(few[1], points[1, :5])
     # No point at all: one padding row.
     for rows in (50, 0):
-        empty, empty_mask = export.select_points(points[:, :rows], tf.constant([0, 0]), 8)
+        empty, empty_mask = select_points(points[:, :rows], tf.constant([0, 0]), 8)
         assert empty.shape == (2, 1, 3)
         np.testing.assert_array_equal(empty, 0.0)
         np.testing.assert_array_equal(empty_mask, 0.0)
@@ -166,7 +170,7 @@ def test_select_points_keeps_valid_rows_and_pads_to_the_largest_count():
 def test_serving_cost_follows_the_points_with_outputs_of_the_padded_computation(model, counts):
     batch = _batch(2, MANY)
     batch["num_points"] = np.array(counts, np.int32)
-    inputs = export.preprocess(batch, model.config)
+    inputs = preprocess(batch, model.config)
     assert inputs["points_box"].shape[1] == max(1, min(max(counts), TINY.max_points))
     padding = TINY.max_points - inputs["points_box"].shape[1]
     padded = dict(inputs, **{name: tf.pad(inputs[name], [[0, 0], [0, padding]] + extra)
@@ -262,17 +266,17 @@ def test_wrong_dtype_is_refused_and_check_dtypes_names_the_input(signature):
     batch = _batch(1, FEW)
     image = batch["image"].astype(np.float32)
     # The signature knows positions only: inputs in alphabetical order, image is #7.
-    assert sorted(serve.INPUT_SPECS).index("image") == 7
+    assert sorted(INPUT_SPECS).index("image") == 7
     with pytest.raises(tf.errors.InvalidArgumentError,
                        match=r"input #7\(zero-based\) was expected to be a uint8 tensor"):
         _call(signature, batch, image=image)
-    serve.check_dtypes(batch)
+    check_dtypes(batch)
     with pytest.raises(ValueError, match="^image: expected uint8, got float32$"):
-        serve.check_dtypes(dict(batch, image=image))
+        check_dtypes(dict(batch, image=image))
     with pytest.raises(ValueError, match="^width: expected int32, got int64$"):
-        serve.check_dtypes(dict(batch, width=tf.constant(batch["width"], tf.int64)))
+        check_dtypes(dict(batch, width=tf.constant(batch["width"], tf.int64)))
     with pytest.raises(ValueError, match=r"missing \['box_3d'\], unknown \['box'\]"):
-        serve.check_dtypes({**{k: v for k, v in batch.items() if k != "box_3d"}, "box": 0})
+        check_dtypes({**{k: v for k, v in batch.items() if k != "box_3d"}, "box": 0})
 
 
 def test_next_version_and_no_overwrite_without_force(tmp_path, model):
@@ -412,8 +416,8 @@ def onnx_path(saved_model_dir):
 
 def test_onnx_matches_tensorflow(saved_model_dir, onnx_path):
     session = onnxruntime.InferenceSession(onnx_path, providers=["CPUExecutionProvider"])
-    assert sorted(i.name for i in session.get_inputs()) == sorted(serve.INPUT_SPECS)
-    assert sorted(o.name for o in session.get_outputs()) == sorted(serve.OUTPUT_NAMES)
+    assert sorted(i.name for i in session.get_inputs()) == sorted(INPUT_SPECS)
+    assert sorted(o.name for o in session.get_outputs()) == sorted(OUTPUT_NAMES)
     batches = export.check_batches(TINY) + [_batch(2, 0)]
     differences = export.onnx_differences(saved_model_dir, onnx_path, batches)
     assert differences.keys() == export.ONNX_TOLERANCE.keys()

@@ -14,10 +14,13 @@ import pytest
 import tensorflow as tf
 
 from conftest import smallest_model_config
-from hum3dil_tf import export, metrics, serve
+from hum3dil_tf import export, metrics
 from hum3dil_tf.data import schema
 from hum3dil_tf.model import build_model
 from hum3dil_tf.serve import client
+from hum3dil_tf.serve.rows import inputs_from_example, read_examples, stack_rows
+from hum3dil_tf.serve.signature import INPUT_SPECS, OUTPUT_NAMES, SIGNATURE_NAME
+from hum3dil_tf.serve.testing import rig_rows
 
 TINY = smallest_model_config()
 NUM_EXAMPLES = 3
@@ -25,7 +28,7 @@ STALL_S, TIMEOUT_S = 2.0, 0.3  # a stub that answers after STALL_S, a client tha
 
 
 def _example(row, index, rng):
-    """Schema values of one synthetic pedestrian from a serving row of serve.rig_rows."""
+    """Schema values of one synthetic pedestrian from a serving row of rig_rows."""
     centre = row["box_3d"][:3]
     return {
         "id": f"segment/0/{index}/FRONT", "subject_id": f"person-{index}",
@@ -52,7 +55,7 @@ def data_dir(tmp_path_factory):
     example 1 has no LiDAR point."""
     root = tmp_path_factory.mktemp("data")
     rng = np.random.default_rng(0)
-    rows = serve.rig_rows(NUM_EXAMPLES, 20, image_size_px=(30, 14), seed=0)
+    rows = rig_rows(NUM_EXAMPLES, 20, image_size_px=(30, 14), seed=0)
     rows[1] = dict(rows[1], points_vehicle=np.zeros((0, 3), np.float32), num_points=0)
     (root / "test").mkdir()
     with tf.io.TFRecordWriter(schema.shard_path(str(root / "test"), "test", 0, 1)) as writer:
@@ -68,30 +71,30 @@ def signature(tmp_path_factory):
     model_dir = str(tmp_path_factory.mktemp("saved_models") / "hum3dil")
     saved_model_dir = export.save_serving_model(build_model(TINY), model_dir)
     loaded = tf.saved_model.load(saved_model_dir)
-    return loaded.signatures[serve.SIGNATURE_NAME]
+    return loaded.signatures[SIGNATURE_NAME]
 
 
 def _as_tf_serving_reads_it(request):
     """Tensors of a row-format request, as TF Serving makes them: each input stacked over the
     instances and converted to the signature's dtype."""
-    assert request["signature_name"] == serve.SIGNATURE_NAME
+    assert request["signature_name"] == SIGNATURE_NAME
     instances = json.loads(json.dumps(request))["instances"]
     return {name: tf.constant(np.asarray([row[name] for row in instances],
                                          spec.dtype.as_numpy_dtype))
-            for name, spec in serve.INPUT_SPECS.items()}
+            for name, spec in INPUT_SPECS.items()}
 
 
 def _rows(data_dir):
-    return [serve.inputs_from_example(e) for e in serve.read_examples(data_dir, "test")]
+    return [inputs_from_example(e) for e in read_examples(data_dir, "test")]
 
 
 def test_request_gives_the_answer_of_its_examples(data_dir, signature):
     rows = _rows(data_dir)
     assert len(rows) == NUM_EXAMPLES
     served = signature(**_as_tf_serving_reads_it(client.build_request(rows)))
-    direct = signature(**{k: tf.constant(v) for k, v in serve.stack_rows(rows).items()})
+    direct = signature(**{k: tf.constant(v) for k, v in stack_rows(rows).items()})
     one = signature(**_as_tf_serving_reads_it(client.build_request(rows[2:])))
-    for name in serve.OUTPUT_NAMES:
+    for name in OUTPUT_NAMES:
         np.testing.assert_array_equal(served[name], direct[name])
         np.testing.assert_allclose(one[name][0], served[name][2], rtol=1e-6, atol=1e-5)
         assert np.isfinite(served[name]).all()
@@ -184,8 +187,8 @@ def url(signature):
 def test_main_prints_the_mpjpe_of_the_answers(data_dir, signature, url, capsys):
     client.main(["--url", url, "--data", data_dir, "--n", str(NUM_EXAMPLES)])
     printed = json.loads(capsys.readouterr().out)
-    examples = serve.read_examples(data_dir, "test")
-    outputs = signature(**{k: tf.constant(v) for k, v in serve.stack_rows(_rows(data_dir)).items()})
+    examples = read_examples(data_dir, "test")
+    outputs = signature(**{k: tf.constant(v) for k, v in stack_rows(_rows(data_dir)).items()})
     labels = np.stack([np.reshape(e["keypoints/3d"], (14, 3)) for e in examples])
     visibility = np.stack([e["keypoints/3d_visibility"] for e in examples])
     expected_m, count = metrics.mpjpe(outputs["keypoints_3d"], labels, visibility)
@@ -257,5 +260,5 @@ def test_npz_holds_the_inputs_for_saved_model_cli(data_dir, tmp_path, capsys):
     client.main(["--data", data_dir, "--n", "1", "--npz", path])
     stored = np.load(path)
     assert {name: stored[name].dtype for name in stored.files} == {
-        name: spec.dtype.as_numpy_dtype for name, spec in serve.INPUT_SPECS.items()}
+        name: spec.dtype.as_numpy_dtype for name, spec in INPUT_SPECS.items()}
     assert f"points_vehicle={path}[points_vehicle]" in capsys.readouterr().out

@@ -2,9 +2,9 @@
 
 The network takes N_p^max point tokens (the paper's N_p^max = 1024): the points are shuffled, then
 trimmed to max_points or zero-padded up to it, with a mask that marks the real ones. The input
-pipeline calls `sample_points`; the serving graph (hum3dil_tf.export) keeps evenly spread points
-instead, since a random shuffle does not convert to ONNX. The model's output does not depend on
-the order or the padding of the points.
+pipeline calls `sample_points`; the serving graph (hum3dil_tf.serve.signature) keeps evenly
+spread points instead, since a random shuffle does not convert to ONNX. The model's output does
+not depend on the order or the padding of the points.
 """
 
 import tensorflow as tf

@@ -20,30 +20,33 @@ import urllib.request
 
 import numpy as np
 
-from hum3dil_tf import keypoints, metrics, serve
+from hum3dil_tf import keypoints, metrics
 from hum3dil_tf.keypoints import NUM_JOINTS
+from hum3dil_tf.serve import signature
+from hum3dil_tf.serve.rows import inputs_from_example, read_examples, stack_rows
 
 
 def build_request(rows):
-    """TF Serving REST request (a JSON-ready dict) for serving rows (hum3dil_tf.serve rows)."""
-    batch = serve.stack_rows(rows)
+    """TF Serving REST request (a JSON-ready dict) for serving rows (hum3dil_tf.serve.rows)."""
+    batch = stack_rows(rows)
     instances = [{name: values[i].tolist() for name, values in batch.items()}
                  for i in range(len(rows))]
-    return {"signature_name": serve.SIGNATURE_NAME, "instances": instances}
+    return {"signature_name": signature.SIGNATURE_NAME, "instances": instances}
 
 
 def parse_response(response):
-    """{output name: array [B, ...] of its hum3dil_tf.serve.OUTPUT_SPECS dtype} from TF
-    Serving's row-format answer; RuntimeError for an error or an answer without them."""
+    """{output name: array [B, ...] of its hum3dil_tf.serve.signature.OUTPUT_SPECS dtype} from
+    TF Serving's row-format answer; RuntimeError for an error or an answer without them."""
     if isinstance(response, dict) and "error" in response:
         raise RuntimeError(f"TF Serving: {response['error']}")
     try:
         return {name: np.asarray([row[name] for row in response["predictions"]],
                                  spec.dtype.as_numpy_dtype)
-                for name, spec in serve.OUTPUT_SPECS.items()}
+                for name, spec in signature.OUTPUT_SPECS.items()}
     except (KeyError, TypeError) as error:
-        raise RuntimeError(f"TF Serving: expected predictions with {list(serve.OUTPUT_NAMES)}, "
-                           f"got {json.dumps(response)[:200]}") from error
+        raise RuntimeError(f"TF Serving: expected predictions with "
+                           f"{list(signature.OUTPUT_NAMES)}, got {json.dumps(response)[:200]}") \
+            from error
 
 
 def post(url, request, timeout_s=60.0):
@@ -92,7 +95,7 @@ def mpjpe(examples, predictions):
 
 def saved_model_cli_inputs(npz_path):
     """The --inputs argument of `saved_model_cli run` that feeds every input from npz_path."""
-    return ";".join(f"{name}={npz_path}[{name}]" for name in serve.INPUT_SPECS)
+    return ";".join(f"{name}={npz_path}[{name}]" for name in signature.INPUT_SPECS)
 
 
 def main(argv=None):
@@ -110,13 +113,13 @@ def main(argv=None):
         parser.error(f"--n: expected at least 1 example, got {args.n}")
     if args.timeout_s <= 0:
         parser.error(f"--timeout-s: expected > 0 s, got {args.timeout_s:g}")
-    examples = serve.read_examples(args.data, args.split, args.n)
-    rows = [serve.inputs_from_example(example) for example in examples]
+    examples = read_examples(args.data, args.split, args.n)
+    rows = [inputs_from_example(example) for example in examples]
     if args.npz:
-        np.savez(args.npz, **serve.stack_rows(rows))
+        np.savez(args.npz, **stack_rows(rows))
         print(f"wrote {args.npz}; feed it to a SavedModel with\n  saved_model_cli run --dir "
               f"saved_models/hum3dil/VERSION --tag_set serve --signature_def "
-              f"{serve.SIGNATURE_NAME} --inputs '{saved_model_cli_inputs(args.npz)}'")
+              f"{signature.SIGNATURE_NAME} --inputs '{saved_model_cli_inputs(args.npz)}'")
         return
     if not args.url:
         parser.error("--url is required unless --npz is given")
@@ -126,7 +129,7 @@ def main(argv=None):
     except RuntimeError as error:
         sys.exit(f"{parser.prog}: error: {error}")
     predictions = {name: np.concatenate([answer[name] for answer in answers])
-                   for name in serve.OUTPUT_NAMES}
+                   for name in signature.OUTPUT_NAMES}
     print(json.dumps({"examples": len(rows), **mpjpe(examples, predictions)}, indent=1))
 
 

@@ -1,0 +1,71 @@
+"""Serving rows: the inputs of one observation (the signature's names, no batch axis) made
+from a dataset example, and batches of them (hum3dil_tf.serve.signature.INPUT_SPECS)."""
+
+import os
+
+import numpy as np
+import tensorflow as tf
+
+from hum3dil_tf.data import schema
+from hum3dil_tf.serve import signature
+
+
+def inputs_from_example(parsed):
+    """One serving row (dict of NumPy arrays, no batch axis) from a parsed dataset example
+    (the dict of hum3dil_tf.data.schema.parse_example)."""
+    timing = np.asarray(parsed["camera/timing"], np.float64)
+    points = np.asarray(parsed["lidar/points"], np.float32).reshape(-1, 3)
+    return {
+        "image": tf.io.decode_jpeg(parsed["image/encoded"], channels=3).numpy(),
+        "crop_box": np.asarray(parsed["image/crop_box"], np.float32),
+        "points_vehicle": points,
+        "num_points": np.int32(len(points)),
+        "intrinsic": np.asarray(parsed["camera/intrinsic"], np.float32),
+        "extrinsic": np.asarray(parsed["camera/extrinsic"], np.float32).reshape(4, 4),
+        "width": np.int32(parsed["camera/width"]),
+        "height": np.int32(parsed["camera/height"]),
+        "rolling_shutter_direction": np.int32(parsed["camera/rolling_shutter_direction"]),
+        "pose": np.asarray(parsed["camera/pose"], np.float64).reshape(4, 4),
+        "velocity": np.asarray(parsed["camera/velocity"], np.float32),
+        "pose_timestamp": timing[0],
+        "shutter": timing[1],
+        "camera_trigger_time": timing[2],
+        "camera_readout_done_time": timing[3],
+        "frame_pose": np.asarray(parsed["frame/pose"], np.float64).reshape(4, 4),
+        "box_3d": np.asarray(parsed["box/3d"], np.float32),
+    }
+
+
+def stack_rows(rows):
+    """Batches serving rows into one input dict of arrays [B, ...] with the signature's dtypes.
+
+    points_vehicle is zero-padded to the largest count (at least one row, so that no request
+    holds an empty list) and num_points keeps each row's count. Every image must have the
+    same size: a batch is one dense tensor.
+    """
+    if not rows:
+        raise ValueError("rows: expected at least one serving row")
+    sizes = {np.shape(row["image"]) for row in rows}
+    if len(sizes) > 1:
+        raise ValueError(
+            f"image: every row of a batch needs the same crop size, got {sorted(sizes)}")
+    max_count = max(1, max(int(row["num_points"]) for row in rows))
+    batch = {}
+    for name, spec in signature.INPUT_SPECS.items():
+        values = [np.asarray(row[name]) for row in rows]
+        if name == "points_vehicle":
+            values = [np.pad(v, [(0, max_count - len(v)), (0, 0)]) for v in values]
+        batch[name] = np.stack(values).astype(spec.dtype.as_numpy_dtype)
+    return batch
+
+
+def read_examples(root, split="test", count=None):
+    """The first count parsed examples (all when None) of the dataset folder's split."""
+    schema.read_dataset_info(root)
+    files = schema.split_files(root, split)
+    if not files:
+        raise FileNotFoundError(f"{os.path.join(root, split)}: no TFRecord shards")
+    records = tf.data.TFRecordDataset(files)
+    if count is not None:
+        records = records.take(count)
+    return [schema.parse_example(record) for record in records]
