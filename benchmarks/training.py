@@ -1,29 +1,43 @@
-"""Training benchmark: examples/s of a training step (presets small and paper) and of the input
-pipeline alone, with the peak memory of each.
+"""Training benchmark: examples/s of a training step per precision x point bucketing (presets
+small and paper) and of the input pipeline alone, with the peak memory of each.
 
-python -m benchmarks.training [--presets small paper] [--data DIR] [--batch 16] [--steps 5]
-                              [--json PATH]
+python -m benchmarks.training [--presets small paper] [--data DIR] [--batch 16] [--steps 16]
+                              [--point-buckets 8] [--json PATH]
 
 Training step: Keras `fit` on the model's train_step, compiled as train.py compiles it (Adam
 with hum3dil_tf.training.make_optimizer; Keras decides on XLA, and "auto" means none on a
-CPU-only machine), fed one batch of the pipeline held in memory and repeated, so that it
-measures the model alone: one untimed step (tracing), then --steps timed steps.
+CPU-only machine), fed the first --steps batches of the pipeline held in memory, so that it
+measures the model alone: one untimed step (tracing), then the --steps batches timed.
+Tracing: Keras traces the step for the first batch's shape, then once more for any shape
+(tf.function's reduce_retracing), so the untimed warm-up runs two batches of different point
+counts where there are. Configurations: each precision of PRECISIONS (TrainConfig.precision,
+the model's Keras dtype policy) x "padded" (every batch padded to max_points, point_buckets
+0) and "bucketed" (TrainConfig.point_buckets = --point-buckets). Both draw their batches
+with the same seed, so with --steps a multiple of pipeline.BUCKET_WINDOW_BATCHES they train
+on the same examples with the same points, the bucketed batches only cut to fewer padding
+rows.
+`speedup_vs_float32_padded` is the best configuration's examples/s over float32 padded, from
+the same run and data. Where the CPU has no bfloat16 matrix instructions (AMX or AVX512-BF16:
+benchmarks.common.cpu_bf16_support), bfloat16 would run emulated, slower than float32: its
+configurations are not timed and the figures say why (`skipped`). On a GPU they are timed.
 
 Input pipeline: hum3dil_tf.data.pipeline.build_dataset(DIR, "train", preset, batch,
-training=True, augment=True) as training builds it, iterated without a model: --warmup-batches
-untimed batches (fill the shuffle and prefetch buffers), then --pipeline-batches timed ones.
-Its rate over the training step's is the headroom (goal: at least 3); during training the two
-share the same cores, so the headroom there is smaller.
+training=True, augment=True) as training builds it, padded and bucketed, iterated without a
+model: --warmup-batches untimed batches (fill the shuffle and prefetch buffers), then
+--pipeline-batches timed ones. Its rate over the training step's is the headroom (goal: at
+least 3); during training the two share the same cores, so the headroom there is smaller.
 
 Peak memory: each measurement runs in a fresh spawned process and reports that process's peak
 resident set size (resource.getrusage ru_maxrss), which counts TensorFlow's native buffers
-(tracemalloc would see only Python's allocations).
+(tracemalloc would see only Python's allocations). Each measurement also records the load
+average before and after it (the machine may be shared).
 
 Data: --data, by default DEFAULT_DATA when it holds a dataset (dataset.json), else
 GENERATED_EXAMPLES synthetic examples generated into a temporary folder.
 """
 
 import argparse
+import functools
 import multiprocessing
 import os
 import resource
@@ -35,6 +49,8 @@ from benchmarks import common
 DEFAULT_DATA = "/work/data_bench"
 GENERATED_EXAMPLES = 200
 PRESETS = ("small", "paper")
+PRECISIONS = ("float32", "mixed_bfloat16")  # TrainConfig.precision values
+POINT_BUCKETS = 8  # the bucketed configurations' TrainConfig.point_buckets
 
 
 def _peak_rss_mib():
@@ -42,7 +58,12 @@ def _peak_rss_mib():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def pipeline_rate(data_dir, preset, batch_size, warmup_batches, batches):
+def _load_average():
+    """The 1-minute load average (the machine's other work during a measurement)."""
+    return os.getloadavg()[0]
+
+
+def pipeline_rate(data_dir, preset, batch_size, warmup_batches, batches, point_buckets=0):
     """{examples_per_s, peak_rss_mib} of the training input pipeline alone."""
     import tensorflow as tf
 
@@ -50,7 +71,8 @@ def pipeline_rate(data_dir, preset, batch_size, warmup_batches, batches):
     from hum3dil_tf.data import pipeline
 
     dataset = pipeline.build_dataset(data_dir, "train", get_preset(preset), batch_size,
-                                     training=True, augment=True, seed=0)
+                                     training=True, point_buckets=point_buckets, augment=True,
+                                     seed=0)
     iterator = iter(dataset)
     for _ in range(warmup_batches):
         next(iterator)
@@ -61,30 +83,64 @@ def pipeline_rate(data_dir, preset, batch_size, warmup_batches, batches):
     return {"examples_per_s": batches * batch_size / seconds, "peak_rss_mib": _peak_rss_mib()}
 
 
-def training_step_rate(data_dir, preset, batch_size, steps):
-    """{examples_per_s, seconds_per_step, jit_compile, peak_rss_mib} of fit on one batch held
-    in memory."""
+def _held(batches):
+    """A dataset of the batches held in memory (a point axis of several sizes is unknown in
+    its spec)."""
     import tensorflow as tf
 
+    return functools.reduce(lambda a, b: a.concatenate(b),
+                            [tf.data.Dataset.from_tensors(batch) for batch in batches])
+
+
+def training_step_rate(data_dir, preset, batch_size, steps, precision="float32",
+                       point_buckets=0):
+    """{examples_per_s, seconds_per_step, mean_points_per_batch (the padded point count),
+    precision, point_buckets, jit_compile, load_average (before, after), peak_rss_mib} of fit
+    on the first `steps` training batches, held in memory."""
     from hum3dil_tf import losses
     from hum3dil_tf.config import TrainConfig, get_preset
     from hum3dil_tf.data import pipeline
     from hum3dil_tf.model import build_model
     from hum3dil_tf.training import make_optimizer
 
-    config, train_config = get_preset(preset), TrainConfig(batch_size=batch_size)
-    batch = next(iter(pipeline.build_dataset(data_dir, "train", config, batch_size,
-                                             training=True, augment=True, seed=0)))
-    batches = tf.data.Dataset.from_tensors(batch).repeat()
-    model = build_model(config)
+    load_before = _load_average()
+    config = get_preset(preset)
+    train_config = TrainConfig(batch_size=batch_size, precision=precision,
+                               point_buckets=point_buckets)
+    batches = list(pipeline.build_dataset(
+        data_dir, "train", config, batch_size, training=True, frac_3d=train_config.frac_3d,
+        point_buckets=point_buckets, augment=True, seed=0).take(steps))
+    model = build_model(config, dtype=precision)
     model.compile(optimizer=make_optimizer(train_config, steps_per_epoch=1000),
                   loss=losses.HUM3DILLoss(train_config.lambda_2d))
-    model.fit(batches, epochs=1, steps_per_epoch=1, shuffle=False, verbose=0)  # traces
+    # Untimed: the first batch, and the first of another point count if there is one: Keras
+    # traces the step at the first shape, then once more for any (reduce_retracing).
+    points = [int(x["points_mask"].shape[1]) for x, _ in batches]
+    warmup = [0] + [i for i, count in enumerate(points) if count != points[0]][:1]
+    model.fit(_held([batches[i] for i in warmup]), epochs=1, steps_per_epoch=len(warmup),
+              shuffle=False, verbose=0)
     start = time.perf_counter()
-    model.fit(batches, epochs=1, steps_per_epoch=steps, shuffle=False, verbose=0)
+    model.fit(_held(batches), epochs=1, steps_per_epoch=steps, shuffle=False, verbose=0)
     seconds = time.perf_counter() - start
     return {"examples_per_s": steps * batch_size / seconds, "seconds_per_step": seconds / steps,
-            "jit_compile": bool(model.jit_compile), "peak_rss_mib": _peak_rss_mib()}
+            "mean_points_per_batch": sum(points) / steps, "precision": precision,
+            "point_buckets": point_buckets, "jit_compile": bool(model.jit_compile),
+            "load_average": [load_before, _load_average()], "peak_rss_mib": _peak_rss_mib()}
+
+
+def precision_skipped(precision):
+    """Why a precision is not timed on this machine, or None: bfloat16 on a CPU-only machine
+    without bfloat16 matrix instructions (common.cpu_bf16_support) would time an emulated
+    path, slower than float32."""
+    import tensorflow as tf
+
+    if "bfloat16" not in precision or tf.config.list_physical_devices("GPU"):
+        return None
+    if common.cpu_bf16_support():
+        return None
+    return ("the CPU has neither AMX nor AVX512-BF16 (no amx_bf16 or avx512_bf16 in "
+            "/proc/cpuinfo): bfloat16 would run emulated, slower than float32, so float32 "
+            "stays the default and this configuration is not timed")
 
 
 def in_fresh_process(function, *args):
@@ -106,19 +162,46 @@ def default_data(work_dir):
     return data_dir
 
 
-def run_benchmark(data_dir, presets, batch_size, steps, warmup_batches, pipeline_batches):
+def run_benchmark(data_dir, presets, batch_size, steps, warmup_batches, pipeline_batches,
+                  point_buckets=POINT_BUCKETS):
     figures = {"machine": common.machine(), "data": data_dir, "batch_size": batch_size,
                "steps": steps, "pipeline_batches": pipeline_batches,
+               "point_buckets": point_buckets,
                "memory": "peak RSS of a fresh process per measurement (getrusage ru_maxrss)"}
+    bucketings = {"padded": 0, "bucketed": point_buckets}
     for preset in presets:
-        print(f"measuring the {preset} input pipeline ...", flush=True)
-        data_rate = in_fresh_process(pipeline_rate, data_dir, preset, batch_size,
-                                     warmup_batches, pipeline_batches)
-        print(f"measuring the {preset} training step ...", flush=True)
-        step_rate = in_fresh_process(training_step_rate, data_dir, preset, batch_size, steps)
-        figures[preset] = {"training_step": step_rate, "pipeline": data_rate,
-                           "pipeline_headroom": data_rate["examples_per_s"]
-                           / step_rate["examples_per_s"]}
+        pipelines = {}
+        for bucketing, buckets in bucketings.items():
+            print(f"measuring the {preset} input pipeline, {bucketing} ...", flush=True)
+            pipelines[bucketing] = in_fresh_process(pipeline_rate, data_dir, preset, batch_size,
+                                                    warmup_batches, pipeline_batches, buckets)
+        steps_figures, rates, skipped = {}, {}, {}
+        for precision in PRECISIONS:
+            reason = precision_skipped(precision)
+            if reason:
+                print(f"not timing {precision}: {reason}", flush=True)
+                skipped[precision] = reason
+                rates[precision] = {bucketing: None for bucketing in bucketings}
+                continue
+            steps_figures[precision], rates[precision] = {}, {}
+            for bucketing, buckets in bucketings.items():
+                print(f"measuring the {preset} training step, {precision}, {bucketing} ...",
+                      flush=True)
+                rate = in_fresh_process(training_step_rate, data_dir, preset, batch_size, steps,
+                                        precision, buckets)
+                steps_figures[precision][bucketing] = rate
+                rates[precision][bucketing] = rate["examples_per_s"]
+        baseline = steps_figures["float32"]["padded"]
+        best = max(((precision, bucketing) for precision in steps_figures
+                    for bucketing in steps_figures[precision]),
+                   key=lambda key: rates[key[0]][key[1]])
+        figures[preset] = {
+            "training_step": baseline, "pipeline": pipelines["padded"],
+            "pipeline_headroom": pipelines["padded"]["examples_per_s"]
+            / baseline["examples_per_s"],
+            "training_steps": steps_figures, "pipelines": pipelines,
+            "examples_per_s": rates, "skipped": skipped, "best": " ".join(best),
+            "speedup_vs_float32_padded": rates[best[0]][best[1]] / baseline["examples_per_s"]}
     return figures
 
 
@@ -127,16 +210,25 @@ def print_report(figures, presets):
           f"({figures['machine']['cpu_model']}), data {figures['data']}")
     rows = []
     for preset in presets:
-        step, data = figures[preset]["training_step"], figures[preset]["pipeline"]
-        rows.append({"preset": preset, "step": step["examples_per_s"],
-                     "step_s": step["seconds_per_step"], "step_mib": step["peak_rss_mib"],
-                     "data": data["examples_per_s"], "data_mib": data["peak_rss_mib"],
-                     "headroom": figures[preset]["pipeline_headroom"]})
+        for precision, by_bucketing in figures[preset]["training_steps"].items():
+            for bucketing, step in by_bucketing.items():
+                data = figures[preset]["pipelines"][bucketing]
+                rows.append({"preset": preset, "precision": precision, "bucketing": bucketing,
+                             "step": step["examples_per_s"], "step_s": step["seconds_per_step"],
+                             "points": step["mean_points_per_batch"],
+                             "step_mib": step["peak_rss_mib"], "data": data["examples_per_s"],
+                             "headroom": data["examples_per_s"] / step["examples_per_s"]})
     common.print_table(rows, [
-        ("preset", "preset", "s"), ("step", "train step examples/s", ".1f"),
-        ("step_s", "s/step", ".2f"), ("step_mib", "peak MiB", ".0f"),
-        ("data", "pipeline examples/s", ".1f"), ("data_mib", "peak MiB", ".0f"),
+        ("preset", "preset", "s"), ("precision", "precision", "s"),
+        ("bucketing", "points", "s"), ("step", "train step examples/s", ".1f"),
+        ("step_s", "s/step", ".2f"), ("points", "mean padded points", ".0f"),
+        ("step_mib", "peak MiB", ".0f"), ("data", "pipeline examples/s", ".1f"),
         ("headroom", "pipeline / step", ".1f")])
+    for preset in presets:
+        print(f"{preset}: best {figures[preset]['best']}, "
+              f"{figures[preset]['speedup_vs_float32_padded']:.2f}x float32 padded")
+        for precision, reason in figures[preset]["skipped"].items():
+            print(f"{preset}: {precision} not timed: {reason}")
 
 
 def main(argv=None):
@@ -145,15 +237,21 @@ def main(argv=None):
     parser.add_argument("--data", help=f"dataset folder (default {DEFAULT_DATA} if it holds "
                         "one, else a small generated one)")
     parser.add_argument("--batch", type=int, default=16)
-    parser.add_argument("--steps", type=int, default=5, help="timed training steps")
-    parser.add_argument("--warmup-batches", type=int, default=5)
-    parser.add_argument("--pipeline-batches", type=int, default=30, help="timed pipeline batches")
+    parser.add_argument("--steps", type=int, default=16,
+                        help="timed training steps (a multiple of 16, the batches grouped by "
+                             "point count at a time, compares the same examples)")
+    parser.add_argument("--point-buckets", type=int, default=POINT_BUCKETS,
+                        help="TrainConfig.point_buckets of the bucketed configurations")
+    parser.add_argument("--warmup-batches", type=int, default=16)
+    parser.add_argument("--pipeline-batches", type=int, default=48,
+                        help="timed pipeline batches (bucketed: whole windows of 16 are made "
+                             "at once, so a multiple of 16)")
     parser.add_argument("--json", help="also write the figures to this JSON file")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="hum3dil-bench-") as work_dir:
         data_dir = args.data or default_data(work_dir)
         figures = run_benchmark(data_dir, args.presets, args.batch, args.steps,
-                                args.warmup_batches, args.pipeline_batches)
+                                args.warmup_batches, args.pipeline_batches, args.point_buckets)
     print_report(figures, args.presets)
     if args.json:
         common.write_json(args.json, figures)

@@ -125,6 +125,17 @@ def test_fps_with_fewer_real_points_than_centroids_repeats_real_points():
     np.testing.assert_array_equal(empty, [[0, 0, 0, 0]])  # documented: masked out by callers
 
 
+def test_fps_with_fewer_rows_than_centroids_repeats_real_points():
+    # A bucketed training batch can hold fewer rows than a level has centroids.
+    rng = np.random.default_rng(5)
+    _, xyz, mask = pad(rng, *pedestrian(rng, 3), 4, real_positions=[0, 2, 3])
+    picks = point_ops.farthest_point_sample(xyz[None], mask[None], 6).numpy()[0]
+    assert sorted(picks[:3]) == [0, 2, 3] and set(picks[3:]) <= {0, 2, 3}
+    padded = np.concatenate([xyz, np.zeros((60, 3), "float32")])
+    more_rows = point_ops.farthest_point_sample(padded[None], np.pad(mask, (0, 60))[None], 6)
+    np.testing.assert_array_equal(more_rows.numpy()[0], picks)
+
+
 @pytest.mark.parametrize("num_points, num_samples", [(80, 6), (5, 8)])
 def test_ball_query_returns_first_real_points_within_radius(num_points, num_samples):
     rng = np.random.default_rng(4)
