@@ -14,7 +14,6 @@ from hum3dil_tf import camera, geometry, metrics, plots
 from hum3dil_tf.data import pipeline
 from hum3dil_tf.rig import load_rig
 
-CM_PER_M = 100.0
 GALLERY_ROWS = 6
 
 
@@ -91,7 +90,7 @@ def write_report(out_dir, predictions, summary, title, examples=None):
     """
     os.makedirs(out_dir, exist_ok=True)
     p = predictions
-    error_cm = CM_PER_M * metrics.per_example_mpjpe(
+    error_cm = metrics.CM_PER_M * metrics.per_example_mpjpe(
         p["keypoints_3d_pred"], p["keypoints_3d"], p["keypoints_3d_visibility"])
     labelled = ~np.ma.getmaskarray(error_cm)
     lidar_origin_m = load_rig()["lasers"]["TOP"]["extrinsic"][:3, 3]

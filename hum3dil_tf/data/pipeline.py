@@ -72,6 +72,7 @@ from hum3dil_tf.config import TrainConfig
 from hum3dil_tf.data import schema
 from hum3dil_tf.data.augment import augment_example
 from hum3dil_tf.data.points import sample_points
+from hum3dil_tf.keypoints import NUM_JOINTS
 
 # Model inputs that an example carries unchanged; x adds points_box and points_mask.
 UNCHANGED_INPUT_KEYS = ("image", "crop_box", "box_3d", *CALIBRATION_KEYS, *IMAGE_METADATA_KEYS)
@@ -210,17 +211,16 @@ def count_records(root, split, info):
 def decode_example(serialized, crop_height_px, crop_width_px):
     """One serialized record -> an example: a dict in the vehicle frame.
 
-    Keys: the calibration and image metadata of docs/CONTRACTS.md (unbatched: extrinsic, pose,
-    frame_pose [4, 4], times scalars, width and height float32, rolling_shutter_direction
-    int32), `image` [H, W, 3] in [0, 1], `crop_box` [4], `box_3d` [7], `points` [N, 3]
-    (vehicle frame, m), `keypoints_3d` [14, 3] (vehicle frame, m), `keypoints_2d` [14, 2]
-    (px), both visibilities int32 [14], and `id`. Raises InvalidArgumentError for a record
-    that does not parse (see schema.parse_example).
+    Keys: the calibration and image metadata of docs/CONTRACTS.md (schema.camera_inputs,
+    unbatched: extrinsic, pose, frame_pose [4, 4], times scalars, width and height float32,
+    rolling_shutter_direction int32), `image` [H, W, 3] in [0, 1], `crop_box` [4], `box_3d`
+    [7], `points` [N, 3] (vehicle frame, m), `keypoints_3d` [14, 3] (vehicle frame, m),
+    `keypoints_2d` [14, 2] (px), both visibilities int32 [14], and `id`. Raises
+    InvalidArgumentError for a record that does not parse (see schema.parse_example).
     """
     features = schema.parse_example(serialized)
     image = tf.io.decode_jpeg(features["image/encoded"], channels=3,
                               try_recover_truncated=True, acceptable_fraction=0.0)
-    pose_timestamp, shutter, trigger, readout_done = tf.unstack(features["camera/timing"])
     return {
         "id": features["id"],
         "image": crop.resize_crop(image, crop_height_px, crop_width_px),
@@ -228,22 +228,10 @@ def decode_example(serialized, crop_height_px, crop_width_px):
         "points": features["lidar/points"],
         "box_3d": features["box/3d"],
         "box_2d": features["box/2d"],
-        "intrinsic": features["camera/intrinsic"],
-        "extrinsic": tf.reshape(features["camera/extrinsic"], [4, 4]),
-        "width": tf.cast(features["camera/width"], tf.float32),
-        "height": tf.cast(features["camera/height"], tf.float32),
-        "rolling_shutter_direction": tf.cast(features["camera/rolling_shutter_direction"],
-                                             tf.int32),
-        "pose": tf.reshape(features["camera/pose"], [4, 4]),
-        "velocity": features["camera/velocity"],
-        "pose_timestamp": pose_timestamp,
-        "shutter": shutter,
-        "camera_trigger_time": trigger,
-        "camera_readout_done_time": readout_done,
-        "frame_pose": tf.reshape(features["frame/pose"], [4, 4]),
-        "keypoints_3d": tf.reshape(features["keypoints/3d"], [14, 3]),
+        **schema.camera_inputs(features),
+        "keypoints_3d": tf.reshape(features["keypoints/3d"], [NUM_JOINTS, 3]),
         "keypoints_3d_visibility": tf.cast(features["keypoints/3d_visibility"], tf.int32),
-        "keypoints_2d": tf.reshape(features["keypoints/2d"], [14, 2]),
+        "keypoints_2d": tf.reshape(features["keypoints/2d"], [NUM_JOINTS, 2]),
         "keypoints_2d_visibility": tf.cast(features["keypoints/2d_visibility"], tf.int32),
     }
 

@@ -19,6 +19,7 @@ import numpy as np
 import tensorflow as tf
 
 from hum3dil_tf.json_file import write_json
+from hum3dil_tf.keypoints import NUM_JOINTS
 
 # name -> (dtype, fixed length; None: variable length, N*3 values for lidar/points)
 FLOAT, INT, BYTES = "float", "int64", "bytes"
@@ -40,31 +41,72 @@ FEATURES = {
     "lidar/points": (FLOAT, None),  # N*3, vehicle frame, metres; N may be 0
     "box/3d": (FLOAT, 7),
     "box/2d": (FLOAT, 4),
-    "keypoints/3d": (FLOAT, 14 * 3),
-    "keypoints/3d_visibility": (INT, 14),
-    "keypoints/2d": (FLOAT, 14 * 2),
-    "keypoints/2d_visibility": (INT, 14),
+    "keypoints/3d": (FLOAT, NUM_JOINTS * 3),
+    "keypoints/3d_visibility": (INT, NUM_JOINTS),
+    "keypoints/2d": (FLOAT, NUM_JOINTS * 2),
+    "keypoints/2d_visibility": (INT, NUM_JOINTS),
 }
 
+# camera/timing's values, by their image metadata names (hum3dil_tf.camera.IMAGE_METADATA_KEYS)
+TIMING = ("pose_timestamp", "shutter", "camera_trigger_time", "camera_readout_done_time")
 SHARD_PATTERN = "{prefix}-{index:05d}-of-{count:05d}.tfrecord"
 SPLITS = ("train", "val", "test")
 SCHEMA_VERSION = 1
 
 
-def _recentre(values):
-    """Returns a copy of values with poses and times re-centred (see module docstring)."""
-    values = dict(values)
-    frame_pose = np.asarray(values["frame/pose"], np.float64).reshape(4, 4).copy()
-    camera_pose = np.asarray(values["camera/pose"], np.float64).reshape(4, 4).copy()
-    origin = frame_pose[:3, 3].copy()
-    frame_pose[:3, 3] -= origin
-    camera_pose[:3, 3] -= origin
-    values["frame/pose"], values["camera/pose"] = frame_pose, camera_pose
-    timing = np.asarray(values["camera/timing"], np.float64).copy()
-    t0 = timing[0]
-    timing[[0, 2, 3]] -= t0
-    values["camera/timing"] = timing
-    return values
+def recentre(metadata):
+    """The poses and times of image metadata re-centred as the module docstring says: the
+    frame's vehicle at the global origin, times relative to pose_timestamp (shutter, a length,
+    unchanged). The schema stores them so; the serving graph re-centres raw values alike.
+
+    metadata: hum3dil_tf.camera's names, frame_pose, pose [..., 4, 4], pose_timestamp,
+    shutter, camera_trigger_time, camera_readout_done_time [...] (NumPy, tensors, or Python
+    floats, taken as float64). Returns those six as tensors of their dtype.
+    """
+    values = {name: tf.convert_to_tensor(metadata[name], dtype_hint=tf.float64)
+              for name in ("frame_pose", "pose", *TIMING)}
+    frame_pose, pose_timestamp = values["frame_pose"], values["pose_timestamp"]
+    origin = tf.concat([frame_pose[..., :3, 3:], tf.zeros_like(frame_pose[..., 3:, 3:])], -2)
+    shift = tf.concat([tf.zeros_like(frame_pose[..., :, :3]), origin], -1)  # the last column
+    return dict(values, frame_pose=frame_pose - shift, pose=values["pose"] - shift,
+                **{name: values[name] - pose_timestamp
+                   for name in ("pose_timestamp", "camera_trigger_time",
+                                "camera_readout_done_time")})
+
+
+def camera_inputs(parsed):
+    """The calibration and image metadata (hum3dil_tf.camera.CALIBRATION_KEYS,
+    IMAGE_METADATA_KEYS) of a parsed example (parse_example's dict, tensors or NumPy), as the
+    model takes them: tensors, extrinsic and poses [4, 4], width and height float32,
+    rolling_shutter_direction int32, times float32 scalars."""
+    pose_timestamp, shutter, trigger, readout_done = tf.unstack(parsed["camera/timing"])
+    return {
+        "intrinsic": tf.convert_to_tensor(parsed["camera/intrinsic"]),
+        "extrinsic": tf.reshape(parsed["camera/extrinsic"], [4, 4]),
+        "width": tf.cast(parsed["camera/width"], tf.float32),
+        "height": tf.cast(parsed["camera/height"], tf.float32),
+        "rolling_shutter_direction": tf.cast(parsed["camera/rolling_shutter_direction"],
+                                             tf.int32),
+        "pose": tf.reshape(parsed["camera/pose"], [4, 4]),
+        "velocity": tf.convert_to_tensor(parsed["camera/velocity"]),
+        "pose_timestamp": pose_timestamp,
+        "shutter": shutter,
+        "camera_trigger_time": trigger,
+        "camera_readout_done_time": readout_done,
+        "frame_pose": tf.reshape(parsed["frame/pose"], [4, 4]),
+    }
+
+
+def _recentred_values(values):
+    """A copy of encode_example's values with poses and times re-centred (recentre)."""
+    timing = np.asarray(values["camera/timing"], np.float64)
+    metadata = {"frame_pose": np.asarray(values["frame/pose"], np.float64).reshape(4, 4),
+                "pose": np.asarray(values["camera/pose"], np.float64).reshape(4, 4),
+                **dict(zip(TIMING, timing))}
+    recentred = {name: value.numpy() for name, value in recentre(metadata).items()}
+    return dict(values, **{"frame/pose": recentred["frame_pose"],
+                           "camera/pose": recentred["pose"],
+                           "camera/timing": np.stack([recentred[name] for name in TIMING])})
 
 
 def validate(values):
@@ -99,7 +141,7 @@ def encode_example(values):
     """Serializes a dict of NumPy values (FEATURES names; poses and times in float64 as WOD
     gives them) into a tf.train.Example string."""
     validate(values)
-    values = _recentre(values)
+    values = _recentred_values(values)
     feature = {}
     for name, (kind, _) in FEATURES.items():
         value = values[name]

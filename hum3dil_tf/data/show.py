@@ -37,21 +37,11 @@ def load_examples(root, split, count):
 
 
 def calibration_and_metadata(example):
-    """The calibration and image_metadata dicts of project_points for a parsed example."""
-    timing = example["camera/timing"]
-    calibration = {
-        "intrinsic": example["camera/intrinsic"],
-        "extrinsic": example["camera/extrinsic"].reshape(4, 4),
-        "width": float(example["camera/width"]),
-        "height": float(example["camera/height"]),
-        "rolling_shutter_direction": float(example["camera/rolling_shutter_direction"]),
-    }
-    metadata = {
-        "pose": example["camera/pose"].reshape(4, 4), "velocity": example["camera/velocity"],
-        "pose_timestamp": timing[0], "shutter": timing[1], "camera_trigger_time": timing[2],
-        "camera_readout_done_time": timing[3], "frame_pose": example["frame/pose"].reshape(4, 4),
-    }
-    return calibration, metadata
+    """The calibration and image_metadata dicts of project_points (NumPy) for a parsed
+    example."""
+    inputs = {key: value.numpy() for key, value in schema.camera_inputs(example).items()}
+    return ({key: inputs[key] for key in camera.CALIBRATION_KEYS},
+            {key: inputs[key] for key in camera.IMAGE_METADATA_KEYS})
 
 
 def _to_crop(uv_px, crop_box, image_size):
@@ -76,7 +66,8 @@ def _draw_3d(axes, example, calibration):
     axes.scatter(points[:, 0], points[:, 1], points[:, 2], s=1, c=points[:, 2], cmap="viridis")
     visibility = example["keypoints/3d_visibility"]
     if visibility.any():
-        joints = geometry_np.vehicle_to_box(example["keypoints/3d"].reshape(keypoints.NUM_JOINTS, 3), box)
+        joints = geometry_np.vehicle_to_box(
+            example["keypoints/3d"].reshape(keypoints.NUM_JOINTS, 3), box)
         for a, b in keypoints.SKELETON_EDGES:
             if visibility[a] and visibility[b]:
                 axes.plot(*joints[[a, b]].T, color="black", linewidth=1.2)
@@ -115,8 +106,8 @@ def draw(examples, path):
             uv = _to_crop(uv[valid], crop, size)
             panels[1].scatter(uv[:, 0], uv[:, 1], s=1.5, c=depth[valid], cmap="turbo")
         panels[1].set_title(f"{len(points)} points", fontsize=6)
-        _draw_skeleton_2d(panels[2], _to_crop(example["keypoints/2d"].reshape(14, 2), crop, size),
-                          example["keypoints/2d_visibility"])
+        uv_2d = _to_crop(example["keypoints/2d"].reshape(keypoints.NUM_JOINTS, 2), crop, size)
+        _draw_skeleton_2d(panels[2], uv_2d, example["keypoints/2d_visibility"])
         for axes in panels[1:]:
             axes.set_xlim(0, size[0])
             axes.set_ylim(size[1], 0)

@@ -2,6 +2,8 @@
 
 import keras
 
+from hum3dil_tf.keypoints import NUM_JOINTS
+
 KERNEL_STDDEV = 1e-3
 
 
@@ -25,7 +27,7 @@ class JointHead(keras.layers.Layer):
         num_joints: J, the rows of the pose prior.
     """
 
-    def __init__(self, num_joints=14, **kwargs):
+    def __init__(self, num_joints=NUM_JOINTS, **kwargs):
         super().__init__(**kwargs)
         self.num_joints = num_joints
 

@@ -4,6 +4,7 @@ and PointSetBackbone, what it shares with the PointNet++ encoder."""
 import keras
 import tensorflow as tf
 
+from hum3dil_tf.keypoints import NUM_JOINTS
 from hum3dil_tf.layers.point_ops import masked_max_pool
 
 
@@ -12,7 +13,7 @@ class PointSetBackbone(keras.layers.Layer):
     one global feature [B, C] into joint features [B, num_joints, embed_dim] (a Dense to
     num_joints * embed_dim). Subclasses build their MLPs, then build_joint_head(C)."""
 
-    def __init__(self, embed_dim, num_joints=14, **kwargs):
+    def __init__(self, embed_dim, num_joints=NUM_JOINTS, **kwargs):
         # Not autocast: point coordinates stay float32 for sampling and grouping; the Dense
         # layers cast their inputs to the compute dtype.
         super().__init__(autocast=False, **kwargs)
@@ -77,7 +78,8 @@ class PointNetEncoder(PointSetBackbone):
             global feature width). The default is Qi et al.'s classification network.
     """
 
-    def __init__(self, embed_dim, num_joints=14, mlp_widths=(64, 64, 64, 128, 1024), **kwargs):
+    def __init__(self, embed_dim, num_joints=NUM_JOINTS, mlp_widths=(64, 64, 64, 128, 1024),
+                 **kwargs):
         super().__init__(embed_dim, num_joints, **kwargs)
         self.mlp_widths = tuple(mlp_widths)
         if not self.mlp_widths:

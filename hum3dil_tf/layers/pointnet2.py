@@ -3,6 +3,7 @@
 import keras
 import tensorflow as tf
 
+from hum3dil_tf.keypoints import NUM_JOINTS
 from hum3dil_tf.layers import point_ops
 from hum3dil_tf.layers.pointnet import PointSetBackbone
 
@@ -27,9 +28,10 @@ class PointNet2Encoder(PointSetBackbone):
     network, its radii read as metres (a pedestrian is about 1.8 m tall).
     """
 
-    def __init__(self, embed_dim, num_joints=14, num_centroids=(512, 128), radii_m=(0.2, 0.4),
-                 num_samples=(32, 64), mlp_widths=((64, 64, 128), (128, 128, 256)),
-                 global_mlp_widths=(256, 512, 1024), **kwargs):
+    def __init__(self, embed_dim, num_joints=NUM_JOINTS, num_centroids=(512, 128),
+                 radii_m=(0.2, 0.4), num_samples=(32, 64),
+                 mlp_widths=((64, 64, 128), (128, 128, 256)), global_mlp_widths=(256, 512, 1024),
+                 **kwargs):
         super().__init__(embed_dim, num_joints, **kwargs)
         self.num_centroids = tuple(num_centroids)
         self.radii_m = tuple(radii_m)

@@ -3,6 +3,7 @@
 import keras
 import tensorflow as tf
 
+from hum3dil_tf.keypoints import NUM_JOINTS
 from hum3dil_tf.layers.transformer_encoder_layer import TransformerEncoderLayer, key_padding_bias
 
 
@@ -22,7 +23,7 @@ class TransformerEncoder(keras.layers.Layer):
         num_layers, num_heads, mlp_dim, dropout: the TransformerEncoderLayers.
     """
 
-    def __init__(self, embed_dim, num_joints=14, num_layers=4, num_heads=8, mlp_dim=1024,
+    def __init__(self, embed_dim, num_joints=NUM_JOINTS, num_layers=4, num_heads=8, mlp_dim=1024,
                  dropout=0.0, **kwargs):
         super().__init__(**kwargs)
         if num_layers < 1:

@@ -11,29 +11,19 @@ from hum3dil_tf.serve import signature
 
 
 def inputs_from_example(parsed):
-    """One serving row (dict of NumPy arrays, no batch axis) from a parsed dataset example
-    (the dict of hum3dil_tf.data.schema.parse_example)."""
-    timing = np.asarray(parsed["camera/timing"], np.float64)
+    """One serving row (dict of NumPy arrays of the signature's dtypes, no batch axis) from a
+    parsed dataset example (the dict of hum3dil_tf.data.schema.parse_example)."""
     points = np.asarray(parsed["lidar/points"], np.float32).reshape(-1, 3)
-    return {
+    row = {
         "image": tf.io.decode_jpeg(parsed["image/encoded"], channels=3).numpy(),
-        "crop_box": np.asarray(parsed["image/crop_box"], np.float32),
+        "crop_box": parsed["image/crop_box"],
         "points_vehicle": points,
-        "num_points": np.int32(len(points)),
-        "intrinsic": np.asarray(parsed["camera/intrinsic"], np.float32),
-        "extrinsic": np.asarray(parsed["camera/extrinsic"], np.float32).reshape(4, 4),
-        "width": np.int32(parsed["camera/width"]),
-        "height": np.int32(parsed["camera/height"]),
-        "rolling_shutter_direction": np.int32(parsed["camera/rolling_shutter_direction"]),
-        "pose": np.asarray(parsed["camera/pose"], np.float64).reshape(4, 4),
-        "velocity": np.asarray(parsed["camera/velocity"], np.float32),
-        "pose_timestamp": timing[0],
-        "shutter": timing[1],
-        "camera_trigger_time": timing[2],
-        "camera_readout_done_time": timing[3],
-        "frame_pose": np.asarray(parsed["frame/pose"], np.float64).reshape(4, 4),
-        "box_3d": np.asarray(parsed["box/3d"], np.float32),
+        "num_points": len(points),
+        **schema.camera_inputs(parsed),
+        "box_3d": parsed["box/3d"],
     }
+    return {name: np.asarray(row[name], spec.dtype.as_numpy_dtype)
+            for name, spec in signature.INPUT_SPECS.items()}
 
 
 def stack_rows(rows):

@@ -36,9 +36,10 @@ uint8 tensor`, inputs in alphabetical order); `check_dtypes` names the input.
 The graph does all the preprocessing (`preprocess`): the crop is resized to the config's
 crop size (hum3dil_tf.crop.resize_crop, as the input pipeline does); the points are trimmed
 to max_points or padded to the request's largest count (`select_points`, so that the cost
-follows the points) and moved into the box frame; poses and times are re-centred as in
-hum3dil_tf.data.schema; the model renders the depth image itself. Bad requests get an
-InvalidArgumentError naming the input (TF Serving answers it with HTTP 400):
+follows the points) and moved into the box frame; poses and times are re-centred in float64
+(hum3dil_tf.data.schema.recentre), then cast to float32; the model renders the depth image
+itself. Bad requests get an InvalidArgumentError naming the input (TF Serving answers it with
+HTTP 400):
   * a wrong rank or inner size (`EnsureShape`), a batch of 0 rows, a batch size that differs
     from image's;
   * a NaN or infinite value in any float input (padding rows of points_vehicle included), a
@@ -54,6 +55,7 @@ clipping it would no longer match the pixels of the crop.
 import tensorflow as tf
 
 from hum3dil_tf import crop, geometry
+from hum3dil_tf.data import schema
 from hum3dil_tf.keypoints import NUM_JOINTS
 
 INPUT_SPECS = {
@@ -82,7 +84,6 @@ OUTPUT_SPECS = {
 }
 OUTPUT_NAMES = tuple(OUTPUT_SPECS)
 SIGNATURE_NAME = "serving_default"
-TIME_KEYS = ("pose_timestamp", "camera_trigger_time", "camera_readout_done_time")
 TRANSFORM_KEYS = ("extrinsic", "pose", "frame_pose")
 # Largest |R^T R - I| of the rotation part of a TRANSFORM_KEYS input: refuses singular or
 # scaled matrices (the camera model inverts a rotation by transposing it), not rounded ones.
@@ -178,18 +179,6 @@ def select_points(points_vehicle, num_points, max_points):
     return tf.gather(padded, rows, batch_dims=1) * mask[..., None], mask
 
 
-def recentre(inputs):
-    """Poses and times (float64) re-centred as hum3dil_tf.data.schema does, cast to float32:
-    the frame's vehicle at the global origin, times relative to pose_timestamp."""
-    origin = inputs["frame_pose"][:, :3, 3]
-    shift = tf.pad(origin[:, :, None], [[0, 0], [0, 1], [3, 0]])  # [B, 4, 4], last column
-    out = {"frame_pose": inputs["frame_pose"] - shift, "pose": inputs["pose"] - shift,
-           "shutter": inputs["shutter"]}
-    for name in TIME_KEYS:
-        out[name] = inputs[name] - inputs["pose_timestamp"]
-    return {name: tf.cast(value, tf.float32) for name, value in out.items()}
-
-
 def preprocess(inputs, config):
     """Serving inputs (INPUT_SPECS) -> the model's input dict (CONTRACTS.md)."""
     inputs = _check_inputs(inputs)
@@ -208,7 +197,7 @@ def preprocess(inputs, config):
         "height": tf.cast(inputs["height"], tf.float32),
         "rolling_shutter_direction": inputs["rolling_shutter_direction"],
         "velocity": inputs["velocity"],
-        **recentre(inputs),
+        **{name: tf.cast(value, tf.float32) for name, value in schema.recentre(inputs).items()},
     }
 
 

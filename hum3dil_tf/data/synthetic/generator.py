@@ -192,7 +192,8 @@ def _place(rng, rig, camera_name, posed, calib, meta, config):
         # Tall enough, and at least 40% of it inside the image.
         if (box_2d[3] - box_2d[1] >= _MIN_BOX_HEIGHT_PX and np.prod(
                 np.maximum(box_2d[2:] - box_2d[:2], 0)) >= 0.4 * np.prod(full[2:] - full[:2])):
-            return person, heading, position, box_2d, uv[-keypoints.NUM_JOINTS:], depth[-keypoints.NUM_JOINTS:], valid[-keypoints.NUM_JOINTS:]
+            joints = slice(-keypoints.NUM_JOINTS, None)
+            return person, heading, position, box_2d, uv[joints], depth[joints], valid[joints]
     raise RuntimeError(f"no placement in view of {camera_name} after {_PLACEMENT_TRIES} tries; "
                        f"check the distance settings of {config}")
 
@@ -285,9 +286,10 @@ def make_example(spec, seed, config, rig=None):
         "lidar/points": points.reshape(-1),
         "box/3d": box_3d,
         "box/2d": box_2d,
-        "keypoints/3d": person.laser_keypoints().reshape(-1) if spec.has_3d else np.zeros(42),
+        "keypoints/3d": (person.laser_keypoints().reshape(-1) if spec.has_3d
+                         else np.zeros(keypoints.NUM_JOINTS * 3)),
         "keypoints/3d_visibility": vis_3d if spec.has_3d else zeros,
-        "keypoints/2d": uv_kp.reshape(-1) if spec.has_2d else np.zeros(28),
+        "keypoints/2d": uv_kp.reshape(-1) if spec.has_2d else np.zeros(keypoints.NUM_JOINTS * 2),
         "keypoints/2d_visibility": vis_2d if spec.has_2d else zeros,
     }
 

@@ -1,0 +1,61 @@
+"""The schema's re-centring of poses and times and its adapter to the camera inputs."""
+
+import numpy as np
+import tensorflow as tf
+
+from hum3dil_tf import camera
+from hum3dil_tf.data import schema
+
+
+def _metadata(rng, batch_shape=()):
+    """Raw-looking poses (translations ~1e4 m) and UNIX times (float64)."""
+    def pose():
+        rotation = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        return np.block([[rotation, rng.normal(size=(3, 1)) * 1e4], [np.zeros((1, 3)), 1.0]])
+    size = int(np.prod(batch_shape))
+    times = 1.5e9 + rng.uniform(0, 0.1, (4, size))
+    return {"frame_pose": np.stack([pose() for _ in range(size)]).reshape(*batch_shape, 4, 4),
+            "pose": np.stack([pose() for _ in range(size)]).reshape(*batch_shape, 4, 4),
+            **{name: t.reshape(batch_shape) for name, t in zip(schema.TIMING, times)}}
+
+
+def test_recentre_moves_the_frame_vehicle_to_the_origin_and_keeps_relative_poses():
+    metadata = _metadata(np.random.default_rng(0))
+    recentred = {name: value.numpy() for name, value in schema.recentre(metadata).items()}
+    np.testing.assert_array_equal(recentred["frame_pose"][:3, 3], 0.0)
+    np.testing.assert_array_equal(recentred["frame_pose"][:3, :3], metadata["frame_pose"][:3, :3])
+    relative = np.linalg.inv(metadata["frame_pose"]) @ metadata["pose"]
+    np.testing.assert_allclose(np.linalg.inv(recentred["frame_pose"]) @ recentred["pose"],
+                               relative, atol=1e-9)
+    assert recentred["pose_timestamp"] == 0.0 and recentred["shutter"] == metadata["shutter"]
+    for name in ("camera_trigger_time", "camera_readout_done_time"):
+        assert recentred[name] == metadata[name] - metadata["pose_timestamp"]
+
+
+def test_recentre_of_a_batch_recentres_each_row():
+    metadata = _metadata(np.random.default_rng(1), (3,))
+    batch = schema.recentre(metadata)
+    for i in range(3):
+        row = schema.recentre({name: value[i] for name, value in metadata.items()})
+        for name, value in row.items():
+            np.testing.assert_array_equal(batch[name][i], value)
+
+
+def test_encoded_examples_hold_recentred_poses_and_the_camera_inputs_read_them_back():
+    rng = np.random.default_rng(2)
+    metadata = _metadata(rng)
+    values = {name: (b"x" if kind == schema.BYTES else np.zeros(length or 3))
+              for name, (kind, length) in schema.FEATURES.items()}
+    values.update({"camera/pose": metadata["pose"].ravel(),
+                   "frame/pose": metadata["frame_pose"].ravel(),
+                   "camera/timing": [metadata[name] for name in schema.TIMING],
+                   "camera/width": 1920, "camera/height": 1280,
+                   "camera/rolling_shutter_direction": camera.LEFT_TO_RIGHT})
+    inputs = schema.camera_inputs(schema.parse_example(schema.encode_example(values)))
+    assert sorted(inputs) == sorted(camera.CALIBRATION_KEYS + camera.IMAGE_METADATA_KEYS)
+    assert inputs["extrinsic"].shape == inputs["pose"].shape == (4, 4)
+    assert inputs["width"].dtype == tf.float32 and inputs["width"] == 1920.0
+    assert inputs["rolling_shutter_direction"].dtype == tf.int32
+    expected = schema.recentre(metadata)
+    for name, value in expected.items():
+        np.testing.assert_allclose(inputs[name], np.float32(value), rtol=0, atol=1e-3)
