@@ -1,8 +1,11 @@
 """Export a trained HUM3DIL model for TF Serving (SavedModel) and, with --onnx, as ONNX.
 
   python export.py [--checkpoint PATH | --run DIR] [--name hum3dil] [--version N] [--onnx]
+                   [--precision mixed_bfloat16 | --quantize int8]
 
-writes saved_models/<name>/<N>/ (next free version by default) and saved_models/<name>/<N>.onnx.
+writes saved_models/<name>/<N>/ (next free version by default) and saved_models/<name>/<N>.onnx
+(with --quantize int8 also <N>.int8.onnx); a bfloat16 or int8 variant is checked against
+float32 on --n test examples of --data (their MPJPE; the report prints the change).
 A user error (bad name or version, missing or unreadable checkpoint, existing version) prints
 one line and exits with status 2. See hum3dil_tf/export.py and docs/serving.md.
 """
@@ -31,7 +34,15 @@ def main(argv=None):
                              "it against TensorFlow")
     parser.add_argument("--data", help="dataset folder whose test examples the ONNX check uses "
                                        "(default: the run's, else the packaged rig)")
-    parser.add_argument("--n", type=int, default=4, help="examples for the ONNX check")
+    parser.add_argument("--n", type=int, default=4,
+                        help="examples for the ONNX and precision checks")
+    parser.add_argument("--precision", choices=export.PRECISIONS, default="float32",
+                        help="the SavedModel's Keras dtype policy: mixed_bfloat16 computes the "
+                             "U-Net and backbone in bfloat16 (SavedModel only; default: "
+                             "%(default)s)")
+    parser.add_argument("--quantize", choices=export.QUANTIZATIONS,
+                        help="with --onnx, also write <version>.int8.onnx (ONNX Runtime's "
+                             "dynamic int8 quantisation)")
     args = parser.parse_args(argv)
     if args.n < 1:
         parser.error(f"--n: expected at least 1 example, got {args.n}")
@@ -39,7 +50,8 @@ def main(argv=None):
         report = export.export(
             checkpoint=args.checkpoint, run=args.run, export_root=args.export_root,
             name=args.name, version=args.version, force=args.force, onnx=args.onnx,
-            data=args.data, num_examples=args.n)
+            data=args.data, num_examples=args.n, precision=args.precision,
+            quantize=args.quantize)
     except (export.ExportError, FileNotFoundError, FileExistsError) as error:
         print(f"{parser.prog}: error: {error}", file=sys.stderr)
         sys.exit(2)

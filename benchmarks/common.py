@@ -88,13 +88,37 @@ def percentiles_ms(seconds):
             "p90": float(np.percentile(seconds, 90) * 1e3)}
 
 
-def matmul_gflops(size=MATMUL_SIZE, repeats=10):
-    """The machine's dense float32 matmul rate (GFLOP/s): the best of `repeats` timed
-    tf.linalg.matmul of two size x size matrices (2 size^3 FLOPs each)."""
+def matmul_gflops(size=MATMUL_SIZE, repeats=10, dtype=tf.float32):
+    """The machine's dense matmul rate (GFLOP/s) in dtype (float32 or bfloat16): the best of
+    `repeats` timed tf.linalg.matmul of two size x size matrices (2 size^3 FLOPs each)."""
     rng = np.random.default_rng(0)
-    a, b = (tf.constant(rng.standard_normal((size, size)), tf.float32) for _ in range(2))
+    a, b = (tf.constant(rng.standard_normal((size, size)), dtype) for _ in range(2))
     product = tf.function(tf.linalg.matmul)
     seconds = time_calls(lambda: product(a, b).numpy(), repeats, warmup=2)
+    return 2 * size**3 / seconds.min() / 1e9
+
+
+def int8_matmul_gops(size=MATMUL_SIZE, repeats=10):
+    """ONNX Runtime's dense int8 matmul rate on the CPU (GOP/s, 2 per multiply-add): the best
+    of `repeats` timed MatMulInteger of a uint8 size x size activation by an int8 weight (the
+    op of an int8 ONNX model: hum3dil_tf.export.quantize_onnx)."""
+    import onnx
+    import onnxruntime
+    from onnx import TensorProto, helper, numpy_helper
+
+    rng = np.random.default_rng(0)
+    weight = numpy_helper.from_array(rng.integers(-128, 128, (size, size), np.int8), "b")
+    graph = helper.make_graph(
+        [helper.make_node("MatMulInteger", ["a", "b"], ["y"])], "int8_matmul",
+        [helper.make_tensor_value_info("a", TensorProto.UINT8, [size, size])],
+        [helper.make_tensor_value_info("y", TensorProto.INT32, [size, size])], [weight])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
+    options = onnxruntime.SessionOptions()
+    options.intra_op_num_threads = len(os.sched_getaffinity(0))
+    session = onnxruntime.InferenceSession(onnx.ModelProto.SerializeToString(model), options,
+                                           providers=["CPUExecutionProvider"])
+    a = rng.integers(0, 256, (size, size), np.uint8)
+    seconds = time_calls(lambda: session.run(None, {"a": a}), repeats, warmup=2)
     return 2 * size**3 / seconds.min() / 1e9
 
 

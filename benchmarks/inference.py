@@ -2,6 +2,7 @@
 
 python -m benchmarks.inference [--preset paper] [--batch 32] [--repeats 20] [--json PATH]
                                [--points 384] [--batch-repeats 5] [--scaling-repeats 30]
+                               [--bf16 auto|on|off]
 
 Runtimes (RUNTIMES), all on the same randomly initialised model:
   keras        model.predict_on_batch (Keras' compiled tf.function, no XLA)
@@ -10,6 +11,12 @@ Runtimes (RUNTIMES), all on the same randomly initialised model:
                the graph
   onnxruntime  its tf2onnx conversion on ONNX Runtime's CPU execution provider
 and PADDED, xla with the point tokens padded to max_points (the fixed-size computation).
+Reduced precision, the same weights: INT8 (onnxruntime on the int8 file of
+hum3dil_tf.export.quantize_onnx) and, where the machine computes bfloat16 natively (a GPU, or a
+CPU with AMX or AVX512-BF16: benchmarks.common.cpu_bf16_support; --bf16 on forces it), BF16_RUNTIMES
+(keras, xla and saved_model under the mixed_bfloat16 policy). Elsewhere bfloat16 runs
+emulated, slower than float32, and is not timed: `bf16_skipped` says why and
+`matmul_gflops_bf16` is null. Every row has its `precision`.
 keras and xla take the model's input dict (docs/CONTRACTS.md), made beforehand by the serving
 graph's own preprocessing (hum3dil_tf.serve.signature.preprocess, which keeps as many point
 tokens as the request's largest point count, up to max_points); saved_model and onnxruntime
@@ -23,9 +30,11 @@ FLOPs are counted on the model's TensorFlow graph at the benchmarked shapes: 2 p
 multiply-add of every matrix product, einsum and convolution op (CONTRACTION_OPS: plain,
 depthwise and transposed convolutions). Elementwise
 work (activations, normalisation, softmax, masking, the camera model) is not counted, so
-efficiency = counted FLOPs x examples/s / the dense float32 matmul rate measured in the same
-run (benchmarks.common.matmul_gflops, the best of a measurement at the start and at the end) is
-the share of the machine's matmul speed that the network turns into useful products.
+efficiency = counted FLOPs x examples/s / the dense matmul rate of the row's precision
+measured in the same run (benchmarks.common.matmul_gflops in float32, the best of a
+measurement at the start and at the end; in bfloat16; int8_matmul_gops for int8) is the share
+of the machine's matmul speed that the network turns into useful products;
+efficiency_vs_peak divides by the best of those rates instead (`peak_gflops`).
 
 Cost that follows the points (`points_scaling`): batch-1 latency of every runtime for
 pedestrians with POINT_COUNTS points (--scaling-repeats calls each, the counts called in turn so
@@ -44,6 +53,7 @@ import tensorflow as tf
 
 from benchmarks import common
 from hum3dil_tf import export
+from hum3dil_tf.model import with_precision
 from hum3dil_tf.serve import signature
 from hum3dil_tf.serve.rows import stack_rows
 from hum3dil_tf.serve.testing import rig_rows
@@ -52,6 +62,9 @@ from hum3dil_tf.model import build_model
 
 RUNTIMES = ("keras", "xla", "saved_model", "onnxruntime")
 PADDED = "xla_padded"  # xla with max_points point tokens, whatever the point count
+INT8 = "onnxruntime_int8"
+BF16 = "mixed_bfloat16"
+BF16_RUNTIMES = ("keras_bf16", "xla_bf16", "saved_model_bf16")
 SERVING_PATH = "saved_model"
 POINT_COUNTS = (64, 384, 1024)
 MEAN_WOD_POINTS = 384
@@ -222,12 +235,28 @@ def points_scaling(model, config, runners, repeats):
     return results
 
 
+def bf16_skip_reason(mode="auto"):
+    """None when bfloat16 is timed (mode "on", or "auto" on a GPU or a CPU with bfloat16
+    instructions), else why not."""
+    if mode == "on":
+        return None
+    if mode == "off":
+        return "--bf16 off"
+    if tf.config.list_physical_devices("GPU") or common.cpu_bf16_support():
+        return None
+    return ("this CPU has neither AMX nor AVX512-BF16: bfloat16 runs emulated, slower than "
+            "float32, which stays the default")
+
+
 def run_benchmark(preset, batch_size, num_points, repeats, batch_repeats, scaling_repeats,
-                  work_dir):
-    """All figures (the JSON written by --json)."""
+                  work_dir, bf16="auto"):
+    """All figures (the JSON written by --json); bf16: "auto", "on" or "off" (bf16_skip_reason)."""
     config = get_preset(preset)
     load_start = os.getloadavg()[0]
     matmul_start = common.matmul_gflops()
+    bf16_skipped = bf16_skip_reason(bf16)
+    matmul_bf16 = None if bf16_skipped else common.matmul_gflops(dtype=tf.bfloat16)
+    int8_gops = common.int8_matmul_gops()
     model = build_model(config)
     sizes = (1, batch_size)
     serving = {b: serving_inputs(config, b, num_points) for b in sizes}
@@ -239,12 +268,23 @@ def run_benchmark(preset, batch_size, num_points, repeats, batch_repeats, scalin
     print("exporting the SavedModel and ONNX ...", flush=True)
     saved_model_dir = export.save_serving_model(model, os.path.join(work_dir, "hum3dil"))
     onnx_path = export.save_onnx(saved_model_dir, f"{saved_model_dir}.onnx")
+    int8_path = export.quantize_onnx(onnx_path, f"{saved_model_dir}.int8.onnx")
     runners = {"keras": keras_runner(model), "xla": xla_runner(model),
                "saved_model": saved_model_runner(saved_model_dir),
                "onnxruntime": onnx_runner(onnx_path)}
     runs = {name: (runners[name], served if name in ("keras", "xla") else serving,
                    flops["total"]) for name in RUNTIMES}
     runs[PADDED] = (runners["xla"], padded, flops_padded["total"])
+    runs[INT8] = (onnx_runner(int8_path), serving, flops["total"])
+    precisions = dict.fromkeys(runs, "float32")
+    precisions[INT8] = "int8"
+    if not bf16_skipped:
+        bf16_model = with_precision(model, BF16)
+        bf16_dir = export.save_serving_model(bf16_model, os.path.join(work_dir, "hum3dil_bf16"))
+        for name, run, inputs in (("keras_bf16", keras_runner(bf16_model), served),
+                                  ("xla_bf16", xla_runner(bf16_model), served),
+                                  ("saved_model_bf16", saved_model_runner(bf16_dir), serving)):
+            runs[name], precisions[name] = (run, inputs, flops["total"]), BF16
     figures = {}
     for name, (run, inputs, _) in runs.items():
         print(f"measuring {name} ...", flush=True)
@@ -256,22 +296,29 @@ def run_benchmark(preset, batch_size, num_points, repeats, batch_repeats, scalin
     scaling = points_scaling(model, config, runners, scaling_repeats)
     matmul_end = common.matmul_gflops()
     matmul = max(matmul_start, matmul_end)
+    rates = {"float32": matmul, BF16: matmul_bf16, "int8": int8_gops}
+    peak = max(rate for rate in rates.values() if rate is not None)
     for name, (_, _, batch_flops) in runs.items():
+        figures[name]["precision"] = precisions[name]
         figures[name]["gflops_per_example"] = batch_flops / batch_size / 1e9
-        figures[name]["efficiency"] = (
-            batch_flops / batch_size * figures[name]["throughput_per_s"] / (matmul * 1e9))
+        useful = batch_flops / batch_size * figures[name]["throughput_per_s"] / 1e9
+        figures[name]["efficiency"] = useful / rates[precisions[name]]
+        figures[name]["efficiency_vs_peak"] = useful / peak
     return {
         "machine": common.machine(), "onnxruntime_version": onnxruntime.__version__,
         "onnx_opset": export.ONNX_OPSET, "preset": preset, "batch_size": batch_size,
         "num_points": num_points, "max_points": config.max_points,
         "load_average_start_end": [load_start, os.getloadavg()[0]],
         "matmul_gflops": matmul, "matmul_gflops_start_end": [matmul_start, matmul_end],
+        "matmul_gflops_bf16": matmul_bf16, "bf16_skipped": bf16_skipped,
+        "int8_matmul_gops": int8_gops, "peak_gflops": peak, "runtimes": list(runs),
         "model_gflops_per_example": flops["total"] / batch_size / 1e9,
         "model_gflops_per_example_by_part": {k: v / batch_size / 1e9 for k, v in flops.items()},
         "model_gflops_per_example_padded": flops_padded["total"] / batch_size / 1e9,
         "model_gflops_per_example_padded_by_part": {
             k: v / batch_size / 1e9 for k, v in flops_padded.items()},
         "best_runtime": max(RUNTIMES, key=lambda name: figures[name]["efficiency"]),
+        "best_runtime_vs_peak": max(runs, key=lambda name: figures[name]["efficiency_vs_peak"]),
         **figures, "points_scaling": scaling,
     }
 
@@ -279,18 +326,24 @@ def run_benchmark(preset, batch_size, num_points, repeats, batch_repeats, scalin
 def print_report(figures):
     print(f"\n{figures['preset']} preset, {figures['machine']['cpu_cores']} cores "
           f"({figures['machine']['cpu_model']}); dense float32 matmul "
-          f"{figures['matmul_gflops']:.0f} GFLOP/s; model "
+          f"{figures['matmul_gflops']:.0f} GFLOP/s, bfloat16 "
+          f"{figures['matmul_gflops_bf16'] or 0:.0f} GFLOP/s, int8 (ONNX Runtime) "
+          f"{figures['int8_matmul_gops']:.0f} GOP/s; model "
           f"{figures['model_gflops_per_example']:.2f} GFLOP per example as served "
           f"({figures['num_points']} points), {figures['model_gflops_per_example_padded']:.2f} "
           f"padded to {figures['max_points']} point tokens")
     print("GFLOP per example by part, as served: " + ", ".join(
         f"{k} {v:.2f}" for k, v in figures["model_gflops_per_example_by_part"].items()))
-    rows = [dict(runtime=name, **figures[name]) for name in (*RUNTIMES, PADDED)]
+    if figures["bf16_skipped"]:
+        print(f"bfloat16 not timed: {figures['bf16_skipped']}")
+    rows = [dict(runtime=name, **figures[name]) for name in figures["runtimes"]]
     common.print_table(rows, [
-        ("runtime", "runtime", "s"), ("point_tokens", "point tokens", "d"),
+        ("runtime", "runtime", "s"), ("precision", "precision", "s"),
+        ("point_tokens", "point tokens", "d"),
         ("latency_ms_p50", "batch 1 p50 ms", ".1f"), ("latency_ms_p90", "p90 ms", ".1f"),
         ("throughput_per_s", f"batch {figures['batch_size']} examples/s", ".2f"),
-        ("gflops_per_example", "GFLOP", ".2f"), ("efficiency", "efficiency", ".2f")])
+        ("gflops_per_example", "GFLOP", ".2f"), ("efficiency", "efficiency", ".2f"),
+        ("efficiency_vs_peak", "vs peak", ".2f")])
     scaling = figures["points_scaling"]
     print(f"\nbatch-1 latency by point count, as served; max |diff| from {scaling['reference']}")
     rows = [dict(row, runtime=name, diff_m=row["max_abs_diff_vs_padded"][OUTPUT_M],
@@ -318,11 +371,13 @@ def main(argv=None):
     parser.add_argument("--batch-repeats", type=int, default=5, help="timed large-batch calls")
     parser.add_argument("--scaling-repeats", type=int, default=30,
                         help="timed batch-1 calls per point count")
+    parser.add_argument("--bf16", choices=("auto", "on", "off"), default="auto",
+                        help="time bfloat16: auto where the machine has it natively")
     parser.add_argument("--json", help="also write the figures to this JSON file")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="hum3dil-bench-") as work_dir:
         figures = run_benchmark(args.preset, args.batch, args.points, args.repeats,
-                                args.batch_repeats, args.scaling_repeats, work_dir)
+                                args.batch_repeats, args.scaling_repeats, work_dir, args.bf16)
     print_report(figures)
     if args.json:
         common.write_json(args.json, figures)

@@ -14,6 +14,12 @@ hum3dil_tf.serve.signature's; this module writes the artefacts and checks the ON
 ONNX: tf2onnx at opset ONNX_OPSET, with two handlers of our own (ONNX_HANDLERS: Erfc, which
 ONNX lacks, and tf.where as ONNX Where). The ONNX graph keeps the preprocessing but not the
 input checks (tf2onnx drops assertions), so an ONNX Runtime caller must send valid inputs.
+
+Reduced precision (issue 15), each checked against float32 on the same requests
+(precision_change, precision_failures): a SavedModel computed in bfloat16 (precision
+"mixed_bfloat16": hum3dil_tf.model.HUM3DIL's policy, the geometry and outputs float32), and
+an int8 ONNX file `<version>.int8.onnx` beside the float32 one (quantize_onnx: ONNX Runtime's
+dynamic quantisation of the U-Net's and the backbone's weight products).
 """
 
 import functools
@@ -30,14 +36,28 @@ import tensorflow as tf
 import tf2onnx
 
 from hum3dil_tf import run as runs
-from hum3dil_tf.model import HUM3DIL  # noqa: F401  (registers the model for load_model)
-from hum3dil_tf.serve import rows, signature, testing
+from hum3dil_tf.config import PRECISIONS
+from hum3dil_tf.model import with_precision
+from hum3dil_tf.serve import client, rows, signature, testing
 
 ONNX_OPSET = 18  # the first with ScatterND(reduction=min), the depth map's scatter
 # Largest |ONNX Runtime - TensorFlow| accepted, per output (keypoints_2d_valid: joints of a
 # batch whose validity differs). Pixels get 1e-3: near 1000 px one float32 step is 1.2e-4 px,
 # so a few rounding differences already exceed 1e-4 there.
 ONNX_TOLERANCE = {"keypoints_3d": 1e-4, "keypoints_2d": 1e-3, "keypoints_2d_valid": 0}
+# A reduced-precision variant may move the MPJPE of labelled check examples by at most this
+# from float32's (issue 15), and its joints by at most SHIFT_TOLERANCE on average (labelled or
+# not). On the trained small preset bfloat16 moves them 0.33 cm and 0.49 px on average, int8
+# 0.60 cm and 0.82 px (docs/benchmarks.md); int8 in the tests' networks of 4 to 16 channels
+# 1.5 cm; a broken variant (int8 with 8-bit ranges on a CPU without VNNI) 3.5 cm and 5 px.
+PRECISION_TOLERANCE = {"mpjpe_3d_cm": 0.1, "mpjpe_2d_px": 0.5}
+SHIFT_TOLERANCE = {"mean_shift_3d_cm": 2.0, "mean_shift_2d_px": 4.0}
+QUANTIZATIONS = ("int8",)
+# Scopes of the ONNX nodes that quantize_onnx may quantise: those of HUM3DIL's layers that
+# compute under its dtype policy; the geometry, the point tokens and the joint head stay
+# float32 as in a bfloat16 model.
+QUANTIZED_SCOPES = ("/unet/", "/backbone/")
+QUANTIZED_OPS = ("MatMul", "Conv")
 DEFAULT_EXPORT_ROOT = "saved_models"
 MODEL_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")  # no path separator, no leading dot
 TEMPORARY = re.compile(r"\.tmp-(\d+)-")  # .tmp-<pid>-...: what an export writes before renaming
@@ -71,6 +91,21 @@ def check_version(version):
     """ExportError unless version is None (the next free one) or an integer >= 1."""
     if version is not None and not (isinstance(version, int) and version >= 1):
         raise ExportError(f"version: expected an integer >= 1, got {version!r}")
+
+
+def check_precision(precision, onnx=False, quantize=None):
+    """ExportError unless precision is one of config.PRECISIONS and quantize None or one of
+    QUANTIZATIONS, with onnx; ONNX is converted from float32 only (ONNX Runtime's CPU
+    kernels lack bfloat16)."""
+    if precision not in PRECISIONS:
+        raise ExportError(f"precision: expected one of {PRECISIONS}, got {precision!r}")
+    if quantize is not None and quantize not in QUANTIZATIONS:
+        raise ExportError(f"quantize: expected one of {QUANTIZATIONS}, got {quantize!r}")
+    if quantize and not onnx:
+        raise ExportError(f"quantize: {quantize} applies to the ONNX export; add onnx (--onnx)")
+    if onnx and precision != "float32":
+        raise ExportError(f"precision: ONNX is exported from float32 (int8 with quantize); "
+                          f"{precision} is a SavedModel option, export it without onnx")
 
 
 def next_version(model_dir):
@@ -221,37 +256,162 @@ def check_batches(config, data=None, num_examples=4):
             rows.stack_rows(testing.rig_rows(3, config.max_points + 100, seed=1))]
 
 
+def quantize_onnx(onnx_path, int8_path):
+    """Writes int8_path (atomically): onnx_path with the weight products of the U-Net and the
+    backbone (QUANTIZED_OPS with a constant weight, in QUANTIZED_SCOPES) quantised to int8 by
+    ONNX Runtime's dynamic quantisation (weights per tensor, activations per call). The
+    geometry, the point tokens and the joint head stay float32, as the outputs.
+
+    reduce_range: 7-bit values, so that the u8 x s8 products of CPUs without VNNI (AVX2,
+    AVX-512 before VNNI) cannot saturate their int16 sums: on the trained small preset (100
+    test examples) full 8-bit ranges moved the joints 3.5 cm on average (MPJPE +0.69 cm),
+    7-bit ones 0.60 cm (MPJPE +0.015 cm); per-channel weights were worse (7.7 cm)."""
+    from onnxruntime import quantization  # its import is slow; only an int8 export needs it
+
+    graph = onnx.load(onnx_path).graph
+    weights = {initializer.name for initializer in graph.initializer}
+    nodes = [node.name for node in graph.node
+             if node.op_type in QUANTIZED_OPS and any(s in node.name for s in QUANTIZED_SCOPES)
+             and any(name in weights for name in node.input)]
+    temporary = os.path.join(os.path.dirname(int8_path),
+                             _temporary_prefix(os.path.basename(int8_path)))
+    quantization.quantize_dynamic(onnx_path, temporary, weight_type=quantization.QuantType.QInt8,
+                                  op_types_to_quantize=list(QUANTIZED_OPS),
+                                  nodes_to_quantize=nodes, reduce_range=True)
+    os.replace(temporary, int8_path)
+    return int8_path
+
+
+def saved_model_function(saved_model_dir):
+    """serving batch (NumPy) -> {output name: NumPy} of a SavedModel's serving_default."""
+    served = tf.saved_model.load(saved_model_dir).signatures[signature.SIGNATURE_NAME]
+    return lambda batch: {name: value.numpy() for name, value in served(
+        **{key: tf.constant(value) for key, value in batch.items()}).items()}
+
+
+def onnx_function(onnx_path):
+    """serving batch (NumPy) -> {output name: NumPy} of an ONNX file on ONNX Runtime's CPU."""
+    session = onnxruntime.InferenceSession(onnx_path, providers=["CPUExecutionProvider"])
+    names = list(signature.OUTPUT_NAMES)
+    return lambda batch: dict(zip(names, session.run(names, batch)))
+
+
+def precision_change(reference, variant, batches, examples=None):
+    """How far variant's outputs move from reference's (float32) over the serving batches:
+    reference, variant: serving batch -> outputs (saved_model_function, onnx_function).
+
+    Returns {"mean_shift_3d_cm", "max_shift_3d_cm", "mean_shift_2d_px", "max_shift_2d_px"}
+    (joint displacement; 2D over the joints both project validly) and, with examples (the
+    parsed examples of the batches' rows, in order, e.g. labelled test examples),
+    "mpjpe_3d_cm" and "mpjpe_2d_px" as {"float32", "variant", "change"}."""
+    outputs = [[function(batch) for batch in batches] for function in (reference, variant)]
+    joined = [{name: np.concatenate([part[name] for part in parts])
+               for name in signature.OUTPUT_NAMES} for parts in outputs]
+    ref, var = joined
+    shift_3d_cm = 100 * np.linalg.norm(var["keypoints_3d"] - ref["keypoints_3d"], axis=-1)
+    valid = ref["keypoints_2d_valid"] & var["keypoints_2d_valid"]
+    shift_2d_px = np.linalg.norm(var["keypoints_2d"] - ref["keypoints_2d"], axis=-1)[valid]
+    change = {"mean_shift_3d_cm": float(np.mean(shift_3d_cm)),
+              "max_shift_3d_cm": float(np.max(shift_3d_cm)),
+              "mean_shift_2d_px": float(np.mean(shift_2d_px)) if valid.any() else 0.0,
+              "max_shift_2d_px": float(np.max(shift_2d_px)) if valid.any() else 0.0}
+    if examples is not None:
+        before, after = client.mpjpe(examples, ref), client.mpjpe(examples, var)
+        for key in PRECISION_TOLERANCE:
+            if before[key] is not None:
+                change[key] = {"float32": before[key], "variant": after[key],
+                               "change": after[key] - before[key]}
+    return change
+
+
+def precision_failures(change):
+    """{figure: value} of a precision_change beyond its bound: the mean joint displacements
+    beyond SHIFT_TOLERANCE and, where there were labels, the MPJPE changes (absolute) beyond
+    PRECISION_TOLERANCE."""
+    figures = {name: change[name] for name in SHIFT_TOLERANCE}
+    figures.update({name: abs(change[name]["change"]) for name in PRECISION_TOLERANCE
+                    if name in change})
+    bounds = {**SHIFT_TOLERANCE, **PRECISION_TOLERANCE}
+    return {name: value for name, value in figures.items()
+            if not value <= bounds[name]}  # NaN fails too
+
+
+def _checked_variant(path, change, what):
+    """change, after removing path (a file or folder) when it fails PRECISION_TOLERANCE."""
+    failed = precision_failures(change)
+    if failed:
+        if os.path.isdir(path):
+            shutil.rmtree(path)
+        else:
+            os.remove(path)
+        raise ValueError(f"{path}: the {what} variant moves {failed} from float32, more than "
+                         f"{PRECISION_TOLERANCE} and {SHIFT_TOLERANCE}; it was removed")
+    return change
+
+
 def export(checkpoint=None, run=None, export_root=DEFAULT_EXPORT_ROOT, name="hum3dil",
-           version=None, force=False, onnx=False, data=None, num_examples=4):
+           version=None, force=False, onnx=False, data=None, num_examples=4,
+           precision="float32", quantize=None):
     """Exports a trained model (load_model's checkpoint or run; with neither, the newest run
     under runs/, hum3dil_tf.run.Run.newest) as
     export_root/name/<version>/ and, with onnx, export_root/name/<version>.onnx checked
     against TensorFlow on check_batches (data defaults to the run's data folder).
-    Returns a report dict. Raises ExportError for a bad name, version or checkpoint,
-    FileNotFoundError for a missing one, FileExistsError for an existing version without force,
-    and ValueError, after removing the ONNX file, when ONNX Runtime differs from TensorFlow by
-    more than ONNX_TOLERANCE."""
+    precision (config.PRECISIONS): the SavedModel's dtype policy, whatever the checkpoint's;
+    a mixed_bfloat16 one is checked against float32 (precision_change). quantize "int8" (with
+    onnx): also export_root/name/<version>.int8.onnx (quantize_onnx), checked against the
+    float32 ONNX file. ONNX is converted from a float32 SavedModel only.
+    Returns a report dict. Raises ExportError for a bad name, version, precision or
+    checkpoint, FileNotFoundError for a missing one, FileExistsError for an existing version
+    without force, and ValueError, after removing the file, when ONNX Runtime differs from
+    TensorFlow by more than ONNX_TOLERANCE or a variant from float32 by more than
+    PRECISION_TOLERANCE or SHIFT_TOLERANCE (precision_failures)."""
     check_name(name)
     check_version(version)
+    check_precision(precision, onnx, quantize)
     if checkpoint is None and run is None:
         run = runs.Run.newest().path
     model = load_model(checkpoint, run)
     model_dir = os.path.join(export_root, name)
-    saved_model_dir = save_serving_model(model, model_dir, version, force)
-    report = {"saved_model": saved_model_dir, "signature": signature.SIGNATURE_NAME}
-    if not onnx:
+    saved_model_dir = save_serving_model(with_precision(model, precision), model_dir, version,
+                                         force)
+    report = {"saved_model": saved_model_dir, "signature": signature.SIGNATURE_NAME,
+              "precision": precision}
+    if precision == "float32" and not onnx:
         return report
     if data is None and run is not None:
         data = runs.Run(run).data_dir()
+    batches = check_batches(model.config, data, num_examples)
+    variant = precision != "float32" or quantize
+    examples = rows.read_examples(data, "test", num_examples) if data and variant else None
+    checked_on = data or "the packaged rig"
+    if precision != "float32":
+        float32 = with_precision(model, "float32")
+        reference = tf.function(functools.partial(signature.serving_outputs, float32),
+                                input_signature=[signature.INPUT_SPECS])
+        change = precision_change(
+            lambda batch: {key: value.numpy() for key, value in reference(batch).items()},
+            saved_model_function(saved_model_dir), batches, examples)
+        report.update(precision_vs_float32=_checked_variant(saved_model_dir, change, precision),
+                      precision_tolerance={**PRECISION_TOLERANCE, **SHIFT_TOLERANCE},
+                      precision_checked_on=checked_on)
+    if not onnx:
+        return report
     onnx_path = save_onnx(saved_model_dir, f"{saved_model_dir}.onnx")
-    differences = onnx_differences(
-        saved_model_dir, onnx_path, check_batches(model.config, data, num_examples))
+    differences = onnx_differences(saved_model_dir, onnx_path, batches)
     report.update(onnx=onnx_path, onnx_opset=ONNX_OPSET, onnx_max_abs_diff=differences,
-                  onnx_checked_on=data or "the packaged rig")
+                  onnx_checked_on=checked_on)
     failed = {key: value for key, value in differences.items()
               if not value <= ONNX_TOLERANCE[key]}
     if failed:
         os.remove(onnx_path)
         raise ValueError(f"{onnx_path}: ONNX Runtime differs from TensorFlow by {failed}, more "
                          f"than {ONNX_TOLERANCE}; the ONNX file was removed")
+    if quantize:
+        int8_path = quantize_onnx(onnx_path, f"{saved_model_dir}.{quantize}.onnx")
+        change = precision_change(onnx_function(onnx_path), onnx_function(int8_path), batches,
+                                  examples)
+        report.update(onnx_quantized=int8_path,
+                      onnx_quantized_vs_float32=_checked_variant(int8_path, change, quantize),
+                      precision_tolerance={**PRECISION_TOLERANCE, **SHIFT_TOLERANCE},
+                      precision_checked_on=checked_on)
     return report

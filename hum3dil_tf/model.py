@@ -268,3 +268,14 @@ def build_model(config, dtype=None):
     model = HUM3DIL(config=config, dtype=dtype)
     model(dummy_inputs(config, batch_size=1))
     return model
+
+
+def with_precision(model, precision):
+    """model (a built HUM3DIL) computing under the Keras dtype policy precision (a
+    config.PRECISIONS name): model itself when it already does, else a copy with the same
+    weights (float32 variables under either policy)."""
+    if model.dtype_policy.name == precision:
+        return model
+    copy = build_model(model.config, dtype=precision)
+    copy.set_weights(model.get_weights())
+    return copy
