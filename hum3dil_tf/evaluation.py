@@ -13,7 +13,6 @@ import tensorflow as tf
 from hum3dil_tf import camera, geometry, metrics
 from hum3dil_tf.data import pipeline, statistics
 from hum3dil_tf.keypoints import NUM_JOINTS
-from hum3dil_tf.model import INPUT_KEYS
 
 
 class EvaluationError(Exception):
@@ -30,10 +29,10 @@ def predict_split(model, data_dir, split, batch_size=32):
     Raises EvaluationError when the split is missing or empty.
     """
     parts = []
-    for x, y in _ordered_batches(data_dir, split, model.config, batch_size):
+    for x, y, metadata in _ordered_batches(data_dir, split, model.config, batch_size):
         # Keras keeps its compiled predict function across calls and splits.
-        out = model.predict_on_batch({key: x[key] for key in INPUT_KEYS})
-        parts.append(dict(_labels(x, y), keypoints_3d_pred=out["keypoints_3d"],
+        out = model.predict_on_batch(x)
+        parts.append(dict(_labels(x, y, metadata), keypoints_3d_pred=out["keypoints_3d"],
                           keypoints_2d_pred=out["keypoints_2d"]))
     return _concatenate(parts, data_dir, split)
 
@@ -46,16 +45,16 @@ def _ordered_batches(data_dir, split, config, batch_size):
         raise EvaluationError(str(error)) from error
 
 
-def _labels(x, y):
+def _labels(x, y, metadata):
     """The per-example arrays of a batch that do not depend on the predictor."""
     return {
-        "id": x["id"].numpy().astype(str),
+        "id": metadata["id"].numpy().astype(str),
         "keypoints_3d": geometry.box_to_vehicle(y["keypoints_3d_box"], x["box_3d"]).numpy(),
         "keypoints_3d_visibility": y["keypoints_3d_visibility"].numpy(),
         "keypoints_2d": y["keypoints_2d"].numpy(),
         "keypoints_2d_visibility": y["keypoints_2d_visibility"].numpy(),
-        "box_3d": x["box_3d"].numpy(), "box_2d": x["box_2d"].numpy(),
-        "num_points": x["num_points"].numpy()}
+        "box_3d": x["box_3d"].numpy(), "box_2d": metadata["box_2d"].numpy(),
+        "num_points": metadata["num_points"].numpy()}
 
 
 def _concatenate(parts, data_dir, split):
@@ -94,13 +93,13 @@ def mean_pose_baseline(data_dir, split, config, batch_size=64):
     except ValueError as error:
         raise EvaluationError(str(error)) from error
     parts = []
-    for x, y in _ordered_batches(data_dir, split, config, batch_size):
+    for x, y, metadata in _ordered_batches(data_dir, split, config, batch_size):
         batch_pose_box_m = tf.broadcast_to(mean_pose_box_m,
                                            [tf.shape(x["box_3d"])[0], NUM_JOINTS, 3])
         placed = geometry.box_to_vehicle(batch_pose_box_m, x["box_3d"])
         uv_px, _, _ = camera.project_points(
             placed, {key: x[key] for key in camera.CALIBRATION_KEYS},
             {key: x[key] for key in camera.IMAGE_METADATA_KEYS})
-        parts.append(dict(_labels(x, y), keypoints_3d_pred=placed.numpy(),
+        parts.append(dict(_labels(x, y, metadata), keypoints_3d_pred=placed.numpy(),
                           keypoints_2d_pred=uv_px.numpy()))
     return _concatenate(parts, data_dir, split)

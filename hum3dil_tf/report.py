@@ -46,7 +46,7 @@ def split_reader(data_dir, split, config, batch_size=32):
         found = {}
         start = 0
         batches = pipeline.build_dataset(data_dir, split, config, batch_size, training=False)
-        for x, _ in batches if wanted else ():
+        for x, _, _ in batches if wanted else ():
             size = int(x["box_3d"].shape[0])
             rows = [i - start for i in wanted if start <= i < start + size]
             if rows:

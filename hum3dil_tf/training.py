@@ -26,7 +26,7 @@ import tensorflow as tf
 
 from hum3dil_tf import losses, plots
 from hum3dil_tf.data import pipeline, schema, statistics
-from hum3dil_tf.model import INPUT_KEYS, build_model
+from hum3dil_tf.model import build_model
 from hum3dil_tf.run import DEFAULT_RUNS_DIR  # noqa: F401  (train.py, experiments)
 from hum3dil_tf.run import MONITOR, Run, atomic_write
 
@@ -200,8 +200,9 @@ def train(model_config, train_config, data_dir, run_dir, resume=False, strategy_
 
     val_data = pipeline.build_dataset(data_dir, "val", model_config, train_config.batch_size,
                                       training=False)
-    # Only the model's inputs: tf.distribute cannot split the string ids across replicas.
-    val_data = val_data.map(lambda x, y: ({key: x[key] for key in INPUT_KEYS}, y))
+    # Without the metadata: fit would read it as sample weights, and tf.distribute cannot
+    # split the string ids across replicas.
+    val_data = val_data.map(lambda x, y, metadata: (x, y))
     print(describe_devices())
     callbacks = [
         RunRecorder(run, history, counts),

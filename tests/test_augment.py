@@ -7,6 +7,7 @@ import pytest
 import tensorflow as tf
 
 from hum3dil_tf import camera, geometry, rig
+from hum3dil_tf.data import schema
 from hum3dil_tf.data.augment import augment_example, flip_example
 from hum3dil_tf.keypoints import FLIP_INDEX
 
@@ -43,11 +44,7 @@ def make_example(seed=0, num_points=50, direction=None, velocity=MOVING, extrins
                        height=height, rolling_shutter_direction=5)
     uv_px = camera.project_points(joints, calibration)[0].numpy()
     # The schema re-centres poses on the frame's vehicle and times on pose_timestamp.
-    frame_pose = rig.load_rig()["frame_pose"].copy()
-    pose = meta["pose"].copy()
-    pose[:3, 3] -= frame_pose[:3, 3]
-    frame_pose[:3, 3] = 0.0
-    t0 = meta["pose_timestamp"]
+    recentred = schema.recentre(dict(meta, frame_pose=rig.load_rig()["frame_pose"]))
     f32 = lambda value: tf.constant(value, tf.float32)  # noqa: E731
     return {
         "id": tf.constant(b"person"),
@@ -59,11 +56,8 @@ def make_example(seed=0, num_points=50, direction=None, velocity=MOVING, extrins
         "width": f32(width), "height": f32(height),
         "rolling_shutter_direction": tf.constant(
             front["rolling_shutter_direction"] if direction is None else direction, tf.int32),
-        "pose": f32(pose), "velocity": f32(velocity),
-        "pose_timestamp": f32(0.0), "shutter": f32(meta["shutter"]),
-        "camera_trigger_time": f32(meta["camera_trigger_time"] - t0),
-        "camera_readout_done_time": f32(meta["camera_readout_done_time"] - t0),
-        "frame_pose": f32(frame_pose),
+        **{name: tf.cast(value, tf.float32) for name, value in recentred.items()},
+        "velocity": f32(velocity),
         "keypoints_3d": f32(joints),
         "keypoints_3d_visibility": tf.constant(rng.integers(0, 3, 14), tf.int32),
         "keypoints_2d": f32(uv_px),

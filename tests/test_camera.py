@@ -13,6 +13,7 @@ import pytest
 import tensorflow as tf
 
 from hum3dil_tf import camera, rig
+from hum3dil_tf.data import schema
 from hum3dil_tf.layers.camera_projection import CameraProjection
 
 
@@ -165,16 +166,11 @@ def _moving_metadata(name="FRONT"):
 
 
 def _recentred_float32(meta):
-    """As the example schema stores it: global origin at the frame's vehicle, times relative
-    to pose_timestamp, everything float32."""
+    """As the example schema stores it (re-centred in float64 by schema.recentre: global
+    origin at the frame's vehicle, times relative to pose_timestamp), everything float32."""
     meta = {key: np.array(value, np.float64) for key, value in meta.items()}
-    origin = meta["frame_pose"][:3, 3].copy()
-    for key in ("pose", "frame_pose"):
-        meta[key][:3, 3] -= origin
-    t0 = float(meta["pose_timestamp"])
-    for key in ("pose_timestamp", "camera_trigger_time", "camera_readout_done_time"):
-        meta[key] = meta[key] - t0
-    return {key: value.astype(np.float32) for key, value in meta.items()}
+    meta.update(schema.recentre(meta))
+    return {key: np.asarray(value, np.float32) for key, value in meta.items()}
 
 
 def _points_in_front(name="FRONT", n=24, seed=0, dtype=np.float32):

@@ -12,6 +12,7 @@ from hum3dil_tf import camera, rig
 from hum3dil_tf.config import ModelConfig
 from hum3dil_tf.data import pipeline, schema
 from hum3dil_tf.data.points import sample_points
+from hum3dil_tf.model import INPUT_KEYS
 
 CONFIG = ModelConfig(crop_height_px=16, crop_width_px=8, max_points=16)
 
@@ -177,13 +178,16 @@ def to_box(points, box_3d):
 def test_evaluation_examples_match_their_records(mixed_root):
     root, shards = mixed_root
     config = ModelConfig(crop_height_px=16, crop_width_px=8, max_points=64)
-    x, y = first_batches(pipeline.build_dataset(root, "test", config, 16, False), 1)[0]
+    x, y, metadata = first_batches(pipeline.build_dataset(root, "test", config, 16, False),
+                                   1)[0]
+    assert set(x) == set(INPUT_KEYS) and set(metadata) == {"id", "num_points", "box_2d"}
     by_id = {v["id"]: v for shard in shards for v in shard}
-    for i, example_id in enumerate(x["id"]):
+    for i, example_id in enumerate(metadata["id"]):
         values = by_id[example_id.decode()]
         box_3d = values["box/3d"]
         count = len(values["lidar/points"])
-        assert x["num_points"][i] == count
+        assert metadata["num_points"][i] == count
+        np.testing.assert_allclose(metadata["box_2d"][i], values["box/2d"], rtol=1e-6)
         np.testing.assert_array_equal(x["points_mask"][i], [1] * count + [0] * (64 - count))
         np.testing.assert_array_equal(x["points_box"][i, count:], 0.0)
         expected = to_box(values["lidar/points"], box_3d)
@@ -215,7 +219,7 @@ def test_evaluation_order_is_stable_and_complete(mixed_root):
     def one_pass():
         batches = list(pipeline.build_dataset(root, "test", CONFIG, 3, False, seed=5)
                        .as_numpy_iterator())
-        return batches, [i for x, _ in batches for i in x["id"]]
+        return batches, [i for _, _, metadata in batches for i in metadata["id"]]
 
     batches, ids = one_pass()
     again, ids_again = one_pass()
@@ -223,8 +227,8 @@ def test_evaluation_order_is_stable_and_complete(mixed_root):
     assert ids == ids_again
     # Shards are read a record from each in turn.
     assert ids[:2] == [shards[0][0]["id"].encode(), shards[1][0]["id"].encode()]
-    assert [len(x["id"]) for x, _ in batches] == [3, 3, 1]
-    for (x, _), (x_again, _) in zip(batches, again):
+    assert [len(metadata["id"]) for _, _, metadata in batches] == [3, 3, 1]
+    for (x, _, _), (x_again, _, _) in zip(batches, again):
         np.testing.assert_array_equal(x["points_box"], x_again["points_box"])
 
 
@@ -404,8 +408,8 @@ def test_bad_records_are_skipped_counted_and_reported(tmp_path, caplog):
     with caplog.at_level(logging.WARNING, logger="hum3dil_tf.data.pipeline"):
         batches = list(pipeline.build_dataset(tmp_path, "test", CONFIG, 8, False,
                                               bad_records=bad_records).as_numpy_iterator())
-    assert sorted(i for x, _ in batches for i in x["id"]) == [b"good-0", b"good-1",
-                                                              b"good-2", b"good-3"]
+    assert sorted(i for _, _, m in batches for i in m["id"]) == [b"good-0", b"good-1",
+                                                                b"good-2", b"good-3"]
     assert bad_records.count == 4
     messages = [r.getMessage() for r in caplog.records]
     assert len(messages) == 4
@@ -475,7 +479,7 @@ def test_a_damaged_shard_ends_early_without_stopping(tmp_path):
         f.write(data[:len(data) - len(encoded[2]) // 2])
     batches = list(pipeline.build_dataset(tmp_path, "val", CONFIG, 8, False)
                    .as_numpy_iterator())
-    assert sorted(i for x, _ in batches for i in x["id"]) == [b"e-0", b"e-1", b"e-3"]
+    assert sorted(i for _, _, m in batches for i in m["id"]) == [b"e-0", b"e-1", b"e-3"]
 
 
 def test_bad_arguments_get_clear_errors(tmp_path, mixed_root):

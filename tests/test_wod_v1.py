@@ -204,7 +204,7 @@ def test_converted_folder_feeds_the_input_pipeline(converted):
     root, _, _ = converted
     batches = pipeline.build_dataset(str(root / "out"), "train", config.get_preset("small"), 3,
                                      training=False)
-    x, y = next(iter(batches))
+    x, y, _ = next(iter(batches))
     assert x["image"].shape[0] == 3 and np.all(np.sum(x["points_mask"], axis=1) > 0)
     assert np.any(y["keypoints_3d_visibility"] > 0) and np.any(y["keypoints_2d_visibility"] > 0)
 

@@ -1,4 +1,5 @@
-"""The tf.data input pipeline: TFRecord shards -> (x, y) batches of docs/CONTRACTS.md.
+"""The tf.data input pipeline: TFRecord shards -> batches of docs/CONTRACTS.md: (x, y) for
+training, (x, y, metadata) for evaluation; x holds the model's inputs and nothing else.
 
 Order, as in tensorflow/models: files -> parallel interleave over the shards -> shuffle ->
 map(decode, AUTOTUNE) -> batch -> prefetch. Decoding parses a record (`schema.parse_example`),
@@ -36,9 +37,9 @@ bucket would come at each stream's own rate and could not be paired without a qu
 reweighting.
 
 Evaluation (`training=False`): one pass in a fixed order (a record from each shard in turn,
-shards in file order), no shuffle, no augmentation; the last batch may be smaller. x also
-holds METADATA_KEYS, which the model ignores: `id` (string [B]), `num_points` (int32 [B],
-the points of the record before trimming) and `box_2d` (float32 [B, 4], the camera box, px).
+shards in file order), no shuffle, no augmentation; the last batch may be smaller. Its
+batches are (x, y, metadata), metadata {`id` (string [B]), `num_points` (int32 [B], the
+points of the record before trimming), `box_2d` (float32 [B, 4], the camera box, px)}.
 Points are trimmed with a seed drawn from the example's id, so an example is always sampled
 alike.
 
@@ -76,7 +77,6 @@ from hum3dil_tf.keypoints import NUM_JOINTS
 
 # Model inputs that an example carries unchanged; x adds points_box and points_mask.
 UNCHANGED_INPUT_KEYS = ("image", "crop_box", "box_3d", *CALIBRATION_KEYS, *IMAGE_METADATA_KEYS)
-METADATA_KEYS = ("id", "num_points", "box_2d")
 
 SHARDS_READ_AT_ONCE = 8
 BUCKET_WINDOW_BATCHES = 16  # batches grouped by point count at a time (point_buckets)
@@ -237,18 +237,19 @@ def decode_example(serialized, crop_height_px, crop_width_px):
 
 
 def to_model_inputs(example, max_points, seed=None):
-    """An example of decode_example -> (x, y) of docs/CONTRACTS.md, unbatched.
+    """An example of decode_example -> (x, y, metadata), unbatched: the model's inputs and
+    labels of docs/CONTRACTS.md, and the metadata (`id`, `num_points`, `box_2d`).
 
     Points and 3D joints go to the box frame; the points are shuffled and trimmed or padded
     to max_points (sample_points with `seed`); unlabelled joints (visibility 0) are zeros.
-    x also holds METADATA_KEYS (`id`, `num_points`, `box_2d`).
     """
     box_3d = example["box_3d"]
     points_box = geometry.vehicle_to_box(example["points"], box_3d)
     points_box, points_mask = sample_points(points_box, max_points, seed)
     x = {key: example[key] for key in UNCHANGED_INPUT_KEYS}
-    x.update(points_box=points_box, points_mask=points_mask, id=example["id"],
-             num_points=tf.shape(example["points"])[0], box_2d=example["box_2d"])
+    x.update(points_box=points_box, points_mask=points_mask)
+    metadata = {"id": example["id"], "num_points": tf.shape(example["points"])[0],
+                "box_2d": example["box_2d"]}
     labelled_3d = tf.cast(example["keypoints_3d_visibility"] > 0, tf.float32)[:, None]
     labelled_2d = tf.cast(example["keypoints_2d_visibility"] > 0, tf.float32)[:, None]
     y = {
@@ -258,7 +259,7 @@ def to_model_inputs(example, max_points, seed=None):
         "keypoints_2d": example["keypoints_2d"] * labelled_2d,
         "keypoints_2d_visibility": example["keypoints_2d_visibility"],
     }
-    return x, y
+    return x, y, metadata
 
 
 def num_3d_per_batch(frac_3d, batch_size):
@@ -278,7 +279,8 @@ def point_bucket_sizes(max_points, num_buckets):
 def build_dataset(root, split, config, batch_size, training, *, frac_3d=TrainConfig.frac_3d,
                   point_buckets=0, augment=False, seed=None, bad_records=None,
                   shuffle_buffer=1024):
-    """(x, y) batches of split `split` of the dataset folder `root` (module docstring).
+    """Batches of split `split` of the dataset folder `root` (module docstring): (x, y) when
+    training, (x, y, metadata) otherwise.
 
     Args:
       root: dataset folder (DIR/{train,val,test}/*.tfrecord).
@@ -286,7 +288,7 @@ def build_dataset(root, split, config, batch_size, training, *, frac_3d=TrainCon
       config: a ModelConfig (or anything with max_points, crop_height_px, crop_width_px).
       batch_size: B.
       training: True for endless shuffled batches with the exact 3D ratio; False for one
-        ordered pass that keeps `id` and `num_points`.
+        ordered pass with the metadata (`id`, `num_points`, `box_2d`).
       frac_3d: share of 3D-labelled examples in each training batch (0 and 1 allowed).
       point_buckets: training only: 0 pads every batch to max_points; K > 0 pads each to the
         smallest of point_bucket_sizes(max_points, K) that holds its points, in batches
@@ -400,8 +402,8 @@ def _training_stream(files, has_3d, size, config, augment, seed, shuffle_buffer,
         example = decode_example(serialized, config.crop_height_px, config.crop_width_px)
         if augment:
             example = augment_example(example, augment_seed)
-        x, y = to_model_inputs(example, config.max_points, sample_seed)
-        return {key: x[key] for key in x if key not in METADATA_KEYS}, y
+        x, y, _ = to_model_inputs(example, config.max_points, sample_seed)
+        return x, y
 
     examples = tf.data.Dataset.zip((records, seeds)).map(
         decode, num_parallel_calls=tf.data.AUTOTUNE)
