@@ -4,8 +4,8 @@ and the λ × 3D-fraction heat-maps (the sweep).
 
 Each function draws one matplotlib `Figure` (rendered by Agg, no pyplot, no window), writes it
 to `path` (making its folder) and returns the path as a pathlib.Path. Errors are per-example
-MPJPE in cm (e.g. 100 * metrics.per_example_mpjpe(...)); masked or non-finite errors are left
-out. Keypoints are in laser order (hum3dil_tf.keypoints), in metres.
+MPJPE in cm (e.g. metrics.CM_PER_M * metrics.per_example_mpjpe(...)); masked or non-finite
+errors are left out. Keypoints are in laser order (hum3dil_tf.keypoints), in metres.
 """
 
 import pathlib
