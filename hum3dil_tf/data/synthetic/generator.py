@@ -126,8 +126,8 @@ def _silhouette_points(solids, camera_centre):
     left = np.stack([-view[:, 1], view[:, 0], np.zeros(len(view))], -1)  # z x view
     left /= np.linalg.norm(left, axis=-1, keepdims=True)
     up = np.cross(view, left)
-    return np.concatenate([s.support_points(np.stack([l, -l, u, -u]))
-                           for s, l, u in zip(solids, left, up)])
+    return np.concatenate([s.support_points(np.stack([lft, -lft, u, -u]))
+                           for s, lft, u in zip(solids, left, up)])
 
 
 def _sample_position(rng, rig, camera_name, config):
