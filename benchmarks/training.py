@@ -30,7 +30,9 @@ least 3); during training the two share the same cores, so the headroom there is
 Peak memory: each measurement runs in a fresh spawned process and reports that process's peak
 resident set size (resource.getrusage ru_maxrss), which counts TensorFlow's native buffers
 (tracemalloc would see only Python's allocations). Each measurement also records the load
-average before and after it (the machine may be shared).
+average before and after it and the CPU time per step: on a shared machine wall time grows
+with the other jobs, CPU time hardly (cpu_time_speedup_vs_float32_padded, the best
+configuration's speedup in CPU time per step).
 
 Data: --data, by default DEFAULT_DATA when it holds a dataset (dataset.json), else
 GENERATED_EXAMPLES synthetic examples generated into a temporary folder.
@@ -56,6 +58,13 @@ POINT_BUCKETS = 8  # the bucketed configurations' TrainConfig.point_buckets
 def _peak_rss_mib():
     """This process's peak resident set size, MiB (Linux reports ru_maxrss in KiB)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _cpu_seconds():
+    """CPU time (user + system) this process has used, s: unlike wall time, it hardly grows
+    when other jobs share the cores."""
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
 
 
 def _load_average():
@@ -94,7 +103,8 @@ def _held(batches):
 
 def training_step_rate(data_dir, preset, batch_size, steps, precision="float32",
                        point_buckets=0):
-    """{examples_per_s, seconds_per_step, mean_points_per_batch (the padded point count),
+    """{examples_per_s, seconds_per_step, cpu_seconds_per_step, mean_points_per_batch (the
+    padded point count),
     precision, point_buckets, jit_compile, load_average (before, after), peak_rss_mib} of fit
     on the first `steps` training batches, held in memory."""
     from hum3dil_tf import losses
@@ -119,10 +129,11 @@ def training_step_rate(data_dir, preset, batch_size, steps, precision="float32",
     warmup = [0] + [i for i, count in enumerate(points) if count != points[0]][:1]
     model.fit(_held([batches[i] for i in warmup]), epochs=1, steps_per_epoch=len(warmup),
               shuffle=False, verbose=0)
-    start = time.perf_counter()
+    start, start_cpu = time.perf_counter(), _cpu_seconds()
     model.fit(_held(batches), epochs=1, steps_per_epoch=steps, shuffle=False, verbose=0)
-    seconds = time.perf_counter() - start
+    seconds, cpu_seconds = time.perf_counter() - start, _cpu_seconds() - start_cpu
     return {"examples_per_s": steps * batch_size / seconds, "seconds_per_step": seconds / steps,
+            "cpu_seconds_per_step": cpu_seconds / steps,
             "mean_points_per_batch": sum(points) / steps, "precision": precision,
             "point_buckets": point_buckets, "jit_compile": bool(model.jit_compile),
             "load_average": [load_before, _load_average()], "peak_rss_mib": _peak_rss_mib()}
@@ -201,7 +212,9 @@ def run_benchmark(data_dir, presets, batch_size, steps, warmup_batches, pipeline
             / baseline["examples_per_s"],
             "training_steps": steps_figures, "pipelines": pipelines,
             "examples_per_s": rates, "skipped": skipped, "best": " ".join(best),
-            "speedup_vs_float32_padded": rates[best[0]][best[1]] / baseline["examples_per_s"]}
+            "speedup_vs_float32_padded": rates[best[0]][best[1]] / baseline["examples_per_s"],
+            "cpu_time_speedup_vs_float32_padded": baseline["cpu_seconds_per_step"]
+            / steps_figures[best[0]][best[1]]["cpu_seconds_per_step"]}
     return figures
 
 
@@ -215,18 +228,21 @@ def print_report(figures, presets):
                 data = figures[preset]["pipelines"][bucketing]
                 rows.append({"preset": preset, "precision": precision, "bucketing": bucketing,
                              "step": step["examples_per_s"], "step_s": step["seconds_per_step"],
+                             "cpu_s": step["cpu_seconds_per_step"],
                              "points": step["mean_points_per_batch"],
                              "step_mib": step["peak_rss_mib"], "data": data["examples_per_s"],
                              "headroom": data["examples_per_s"] / step["examples_per_s"]})
     common.print_table(rows, [
         ("preset", "preset", "s"), ("precision", "precision", "s"),
         ("bucketing", "points", "s"), ("step", "train step examples/s", ".1f"),
-        ("step_s", "s/step", ".2f"), ("points", "mean padded points", ".0f"),
+        ("step_s", "s/step", ".2f"), ("cpu_s", "CPU s/step", ".2f"),
+        ("points", "mean padded points", ".0f"),
         ("step_mib", "peak MiB", ".0f"), ("data", "pipeline examples/s", ".1f"),
         ("headroom", "pipeline / step", ".1f")])
     for preset in presets:
         print(f"{preset}: best {figures[preset]['best']}, "
-              f"{figures[preset]['speedup_vs_float32_padded']:.2f}x float32 padded")
+              f"{figures[preset]['speedup_vs_float32_padded']:.2f}x float32 padded "
+              f"({figures[preset]['cpu_time_speedup_vs_float32_padded']:.2f}x in CPU time)")
         for precision, reason in figures[preset]["skipped"].items():
             print(f"{preset}: {precision} not timed: {reason}")
 
