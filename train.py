@@ -46,7 +46,9 @@ def make_parser():
                         help="continue the run in --out from its last checkpoint")
     parser.add_argument("--strict", action="store_true",
                         help="stop when a record of train or val is damaged or missing")
-    parser.add_argument("--strategy", choices=("default", "mirrored"), default="default")
+    parser.add_argument("--strategy", choices=training.STRATEGIES, default="default",
+                        help="mirrored: the devices of this machine; multi_worker: the "
+                             "cluster of TF_CONFIG (docs/multi_worker.md)")
     parser.add_argument("--synthetic-examples", type=cli.positive_int,
                         default=training.DEFAULT_SYNTHETIC_EXAMPLES,
                         help="size of the default synthetic dataset when it must be generated")
@@ -58,6 +60,13 @@ def parse_args(parser, argv=None):
     args = parser.parse_args(argv)
     if args.resume and not args.out:
         parser.error("argument --resume: needs --out, the run folder to continue")
+    if args.strategy == "multi_worker":
+        if not os.environ.get("TF_CONFIG"):
+            parser.error("argument --strategy: multi_worker reads its cluster from TF_CONFIG, "
+                         "which is not set (docs/multi_worker.md)")
+        if not (args.data and args.out):
+            parser.error("argument --strategy: multi_worker needs --data and --out, folders "
+                         "that every worker reads (docs/multi_worker.md)")
     train_config = cli.config_from_flags(parser, configs.TrainConfig, args, TRAIN_FLAGS)
     model_config = configs.get_preset(args.preset).seeded_from(train_config)
     if train_config.point_buckets > model_config.max_points:

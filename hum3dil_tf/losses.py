@@ -34,31 +34,40 @@ def joint_distances(predicted, target, labelled, epsilon=EPSILON):
     return tf.sqrt(tf.reduce_sum(tf.square(predicted - target), axis=-1) + epsilon)
 
 
-def per_sample_mean(distances, labelled):
+def per_sample_mean(distances, labelled, across_replicas=False):
     """Mean over each sample's labelled joints, then over the samples with any: distances
-    [B, J], labelled [B, J] bool -> scalar (0 when nothing is labelled)."""
+    [B, J], labelled [B, J] bool -> scalar (0 when nothing is labelled).
+
+    across_replicas: in a tf.distribute replica context, this replica's share of the mean
+    over the global batch: its samples' sum divided by the samples with labels of every
+    replica (all_replicas_sum), so that the replicas' shares sum to the global mean whatever
+    their number of labelled samples; the plain mean with one replica or outside one."""
     weights = tf.cast(labelled, distances.dtype)
     per_sample = tf.math.divide_no_nan(tf.reduce_sum(distances * weights, axis=-1),
                                        tf.reduce_sum(weights, axis=-1))
     has_labels = tf.cast(tf.reduce_any(labelled, axis=-1), distances.dtype)
-    return tf.math.divide_no_nan(tf.reduce_sum(per_sample * has_labels),
-                                 tf.reduce_sum(has_labels))
+    num_labelled = tf.reduce_sum(has_labels)
+    if across_replicas:
+        num_labelled = all_replicas_sum(num_labelled)
+    return tf.math.divide_no_nan(tf.reduce_sum(per_sample * has_labels), num_labelled)
 
 
-def loss_3d(keypoints_3d, target_3d, visibility_3d):
+def loss_3d(keypoints_3d, target_3d, visibility_3d, across_replicas=False):
     """L3D (m): keypoints_3d, target_3d [B, 14, 3] in one frame (laser order), visibility_3d
-    [B, 14] (0 not labelled)."""
+    [B, 14] (0 not labelled); across_replicas: per_sample_mean's."""
     labelled = visibility_3d > 0
-    return per_sample_mean(joint_distances(keypoints_3d, target_3d, labelled), labelled)
+    return per_sample_mean(joint_distances(keypoints_3d, target_3d, labelled), labelled,
+                           across_replicas)
 
 
-def loss_2d(keypoints_2d, keypoints_2d_valid, target_2d, visibility_2d):
+def loss_2d(keypoints_2d, keypoints_2d_valid, target_2d, visibility_2d, across_replicas=False):
     """L2D (px) over the 13 shared joints (index 13 is the head centre in the prediction, the
     forehead in the labels): keypoints_2d [B, 14, 2] projected predictions (full-image px),
     keypoints_2d_valid [B, 14] bool (projection valid), target_2d [B, 14, 2] (camera order),
-    visibility_2d [B, 14]."""
+    visibility_2d [B, 14]; across_replicas: per_sample_mean's."""
     counted = (visibility_2d > 0) & keypoints_2d_valid & SHARED_JOINTS[None]
-    return per_sample_mean(joint_distances(keypoints_2d, target_2d, counted), counted)
+    return per_sample_mean(joint_distances(keypoints_2d, target_2d, counted), counted,
+                           across_replicas)
 
 
 @keras.saving.register_keras_serializable(package="hum3dil")
@@ -66,9 +75,10 @@ class HUM3DILLoss(keras.losses.Loss):
     """loss = L3D + lambda_2d * L2D (paper §2.3) of the model's outputs against the labels,
     the dicts of docs/CONTRACTS.md; the loss given to HUM3DIL.compile, saved with the model.
 
-    Under a tf.distribute strategy each replica's terms are its local means divided by the
-    replicas in sync, as Keras' own losses scale them: tf.distribute sums the replicas'
-    gradients, so that they average. With one replica the terms are the local means.
+    Under a tf.distribute strategy each replica's terms are its share of the global batch's
+    means (per_sample_mean's across_replicas): tf.distribute sums the replicas' gradients,
+    which is then the gradient of the global batch's loss, as a single process computes it
+    on that batch. With one replica the terms are the batch's means.
 
     Args:
         lambda_2d: weight of L2D (px) against L3D (m): TrainConfig.lambda_2d.
@@ -83,17 +93,16 @@ class HUM3DILLoss(keras.losses.Loss):
 
     def terms(self, labels, outputs):
         """{"loss", "loss_3d" (m), "loss_2d" (px)}, float32 scalars: this replica's share of
-        the batch's terms (all_replicas_sum: the mean of the replicas' local means).
+        the global batch's terms (all_replicas_sum of them: the global batch's terms).
 
         labels: keypoints_3d_box [B, 14, 3], keypoints_3d_visibility [B, 14], keypoints_2d
         [B, 14, 2], keypoints_2d_visibility [B, 14]; outputs: keypoints_3d_box [B, 14, 3],
         keypoints_2d [B, 14, 2], keypoints_2d_valid [B, 14] (bool, or 0/1)."""
-        share = 1 / tf.distribute.get_strategy().num_replicas_in_sync
-        term_3d = share * loss_3d(outputs["keypoints_3d_box"], labels["keypoints_3d_box"],
-                                  labels["keypoints_3d_visibility"])
-        term_2d = share * loss_2d(outputs["keypoints_2d"],
-                                  tf.cast(outputs["keypoints_2d_valid"], tf.bool),
-                                  labels["keypoints_2d"], labels["keypoints_2d_visibility"])
+        term_3d = loss_3d(outputs["keypoints_3d_box"], labels["keypoints_3d_box"],
+                          labels["keypoints_3d_visibility"], across_replicas=True)
+        term_2d = loss_2d(outputs["keypoints_2d"], tf.cast(outputs["keypoints_2d_valid"], tf.bool),
+                          labels["keypoints_2d"], labels["keypoints_2d_visibility"],
+                          across_replicas=True)
         return {"loss": term_3d + self.lambda_2d * term_2d, "loss_3d": term_3d,
                 "loss_2d": term_2d}
 

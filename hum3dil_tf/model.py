@@ -78,7 +78,10 @@ class HUM3DIL(keras.Model):
                              "(the U-Net would have no input)")
         self.config = config
         policy, exact = self.dtype_policy, "float32"
-        self.unet = UNet(config.unet_filters, config.feature_dim, dtype=policy, name="unet")
+        # Built under a strategy with several replicas, BatchNorm sees the global batch.
+        replicas = tf.distribute.get_strategy().num_replicas_in_sync
+        self.unet = UNet(config.unet_filters, config.feature_dim, synchronized=replicas > 1,
+                         dtype=policy, name="unet")
         for name in ("crop_height_px", "crop_width_px"):
             if getattr(config, name) % self.unet.size_multiple_px:
                 raise ValueError(f"config.{name}: {getattr(config, name)} is not divisible by "
@@ -180,10 +183,17 @@ class HUM3DIL(keras.Model):
         labelled_3d = y["keypoints_3d_visibility"] > 0
         errors_cm = metrics.CM_PER_M * losses.joint_distances(
             y_pred["keypoints_3d_box"], y["keypoints_3d_box"], labelled_3d, epsilon=0.0)
-        # Weighted by joint: over an epoch this is MPJPE over all labelled 3D joints.
-        self.mpjpe_3d_tracker.update_state(errors_cm,
-                                           sample_weight=tf.cast(labelled_3d, errors_cm.dtype))
-        return self.get_metrics_result()
+        # The global batch's errors (every replica's, in batch order), so that each replica's
+        # metric is the global one. Weighted by joint: over an epoch this is MPJPE over all
+        # labelled 3D joints.
+        errors_cm, weights = _all_replicas_concat(
+            (errors_cm, tf.cast(labelled_3d, errors_cm.dtype)))
+        self.mpjpe_3d_tracker.update_state(errors_cm, sample_weight=weights)
+        results = self.get_metrics_result()
+        if _in_multi_worker_mode():
+            # tensorflow/tensorflow#72388: Keras reduces each log along axis 0 across workers.
+            results = {name: tf.reshape(value, [1]) for name, value in results.items()}
+        return results
 
     @property
     def metrics(self):
@@ -205,6 +215,14 @@ class HUM3DIL(keras.Model):
         self.compile(**keras.saving.deserialize_keras_object(config))
         if self.built:
             self.optimizer.build(self.trainable_variables)  # for the saved optimizer state
+
+    def _maybe_symbolic_build(self, iterator=None, data_batch=None):
+        """Keras' build from a batch, skipped when the model and its optimizer are built:
+        under a tf.distribute strategy Keras takes that batch from the training iterator,
+        which fit then does not train on (keras-team/keras#20329). build_model builds the
+        model and training.train its optimizer."""
+        if not (self.built and (self.optimizer is None or self.optimizer.built)):
+            super()._maybe_symbolic_build(iterator=iterator, data_batch=data_batch)
 
     def train_step(self, data):
         """One optimizer step, as Keras' TensorFlow trainer writes it: the optimizer scales
@@ -235,6 +253,23 @@ class HUM3DIL(keras.Model):
     def from_config(cls, config):
         config = dict(config)
         return cls(config=ModelConfig.from_dict(config.pop("config")), **config)
+
+
+def _all_replicas_concat(values):
+    """values (a nest of tensors [B, ...]) concatenated along axis 0 over the replicas of the
+    current tf.distribute replica context, in replica order; unchanged with one replica or
+    outside one."""
+    context = tf.distribute.get_replica_context()
+    if context is None or context.num_replicas_in_sync == 1:
+        return values
+    return context.all_gather(values, axis=0)
+
+
+def _in_multi_worker_mode():
+    """Whether the current strategy is a MultiWorkerMirroredStrategy over several workers."""
+    strategy = tf.distribute.get_strategy()
+    return (isinstance(strategy, tf.distribute.MultiWorkerMirroredStrategy)
+            and strategy.extended._in_multi_worker_mode())
 
 
 def dummy_inputs(config, batch_size=1):

@@ -16,8 +16,11 @@ at a time, so a run resumed from epoch-k.keras sees the same batches as an unint
 and ends with the same weights.
 """
 
+import contextlib
+import gc
 import math
 import os
+import tempfile
 import time
 
 import keras
@@ -42,13 +45,23 @@ def make_optimizer(train_config, steps_per_epoch):
     return keras.optimizers.Adam(learning_rate=schedule)
 
 
+STRATEGIES = ("default", "mirrored", "multi_worker")
+
+
 def make_strategy(name, devices=None):
-    """None for the default strategy, or tf.distribute.MirroredStrategy for "mirrored"."""
+    """The tf.distribute strategy named (one of STRATEGIES): the default strategy,
+    MirroredStrategy over `devices` (default: the visible ones), or MultiWorkerMirroredStrategy
+    over the cluster of TF_CONFIG (docs/multi_worker.md).
+
+    A MultiWorkerMirroredStrategy must be made before the process runs any TensorFlow op,
+    so `train` makes its strategy first."""
     if name in (None, "default"):
         return tf.distribute.get_strategy()
     if name == "mirrored":
         return tf.distribute.MirroredStrategy(devices)
-    raise ValueError(f"strategy: expected 'default' or 'mirrored', got {name!r}")
+    if name == "multi_worker":
+        return tf.distribute.MultiWorkerMirroredStrategy()
+    raise ValueError(f"strategy: expected one of {STRATEGIES}, got {name!r}")
 
 
 class RunRecorder(keras.callbacks.Callback):
@@ -61,11 +74,16 @@ class RunRecorder(keras.callbacks.Callback):
 
     A row: epoch (0-based), learning_rate (the rate of the epoch's steps), the logs of fit
     (losses, val_ metrics) and <split>_records_read / _declared of the data counts.
+
+    scratch_dir: on a worker of a multi-worker strategy that is not the chief, a folder of its
+    own: it keeps the rows in `history` and saves each checkpoint there (removed at once)
+    instead of writing the run. Every worker saves, as Keras documents (saving reads variables
+    that the workers synchronise); the chief alone writes the run folder.
     """
 
-    def __init__(self, run, history, counts):
+    def __init__(self, run, history, counts, scratch_dir=None):
         super().__init__()
-        self.run, self.history = run, list(history)
+        self.run, self.history, self.scratch_dir = run, list(history), scratch_dir
         best = best_epoch(self.history)
         self.best = math.inf if best is None else self.history[best - 1][MONITOR]
         self.counts = {}
@@ -81,6 +99,11 @@ class RunRecorder(keras.callbacks.Callback):
         metrics = {key: float(value) for key, value in (logs or {}).items()}
         self.history.append({"epoch": epoch, "learning_rate": self._learning_rate, **metrics,
                              **self.counts})
+        if self.scratch_dir is not None:
+            copy = os.path.join(self.scratch_dir, "checkpoint.keras")
+            self.model.save(copy)
+            os.remove(copy)
+            return
         self.run.write_history(self.history)
         self.run.save_checkpoint(self.model, epoch + 1)
         value = metrics.get(MONITOR, math.nan)
@@ -172,7 +195,13 @@ def train(model_config, train_config, data_dir, run_dir, resume=False, strategy_
     cannot train train_config (check_data; strict: any damaged record); FileExistsError when
     run_dir holds a run and resume is False; RunError when resume is True and run_dir holds no
     run or one with other settings (Run.check_resume).
+
+    strategy_name: one of STRATEGIES. Under "multi_worker" every worker of the cluster runs
+    this with the same arguments and data_dir and run_dir on storage that each of them reads
+    (docs/multi_worker.md); each checks the data and the run folder, then the chief alone
+    writes the run folder (RunRecorder); the others return the rows they would have written.
     """
+    strategy = make_strategy(strategy_name)  # first: before any TensorFlow op
     run = Run(run_dir)
     config = Run.config(model_config, train_config, data_dir, strategy_name)
     if resume:
@@ -183,8 +212,9 @@ def train(model_config, train_config, data_dir, run_dir, resume=False, strategy_
     counts = check_data(data_dir, train_config, strict)
     steps = train_config.steps_per_epoch or max(1, math.ceil(counts[0].read
                                                              / train_config.batch_size))
+    chief = strategy.extended.should_checkpoint
+    _wait_for_every_worker(strategy)  # every worker checked run_dir before the chief writes
     keras.utils.set_random_seed(train_config.seed)
-    strategy = make_strategy(strategy_name)
     with strategy.scope():
         start_epoch, model = run.last_checkpoint() if resume else (0, None)
         if model is None:
@@ -193,34 +223,68 @@ def train(model_config, train_config, data_dir, run_dir, resume=False, strategy_
             model.set_pose_prior(statistics.mean_pose_box_m(data_dir, "train"))
             model.compile(optimizer=make_optimizer(train_config, steps),
                           loss=losses.HUM3DILLoss(train_config.lambda_2d))
+            # Built here, not by fit from a batch (HUM3DIL._maybe_symbolic_build).
+            model.optimizer.build(model.trainable_variables)
     history = [row for row in run.read_history() if row["epoch"] < start_epoch]
-    run.remove_temporaries()
-    run.write_config(config)
-    run.set_best(best_epoch(history))
+    if chief:
+        run.remove_temporaries()
+        run.write_config(config)
+        run.set_best(best_epoch(history))
 
     val_data = pipeline.build_dataset(data_dir, "val", model_config, train_config.batch_size,
                                       training=False)
     # Without the metadata: fit would read it as sample weights, and tf.distribute cannot
     # split the string ids across replicas.
-    val_data = val_data.map(lambda x, y, metadata: (x, y))
+    val_data = _shard_by_data(val_data.map(lambda x, y, metadata: (x, y)))
     print(describe_devices())
-    callbacks = [
-        RunRecorder(run, history, counts),
-        keras.callbacks.TensorBoard(run.logs_dir),
-        _CostEstimate(max(0, train_config.epochs - start_epoch) * steps,
-                      on_gpu=bool(tf.config.list_physical_devices("GPU"))),
-    ]
-    for epoch in range(start_epoch, train_config.epochs):
-        dataset = pipeline.build_dataset(
-            data_dir, "train", model_config, train_config.batch_size, training=True,
-            frac_3d=train_config.frac_3d, point_buckets=train_config.point_buckets,
-            augment=train_config.augment, seed=train_config.seed * EPOCH_SEED_STRIDE + epoch)
-        model.fit(dataset, validation_data=val_data, initial_epoch=epoch, epochs=epoch + 1,
-                  steps_per_epoch=steps, callbacks=callbacks, verbose=verbose)
+    scratch = contextlib.nullcontext() if chief else tempfile.TemporaryDirectory(
+        prefix="hum3dil-worker-")
+    with scratch as scratch_dir:
+        recorder = RunRecorder(run, history, counts, scratch_dir)
+        callbacks = [recorder, _CostEstimate(max(0, train_config.epochs - start_epoch) * steps,
+                                             on_gpu=bool(tf.config.list_physical_devices("GPU")))]
+        if chief:
+            callbacks.insert(1, keras.callbacks.TensorBoard(run.logs_dir))
+        for epoch in range(start_epoch, train_config.epochs):
+            dataset = pipeline.build_dataset(
+                data_dir, "train", model_config, train_config.batch_size, training=True,
+                frac_3d=train_config.frac_3d, point_buckets=train_config.point_buckets,
+                augment=train_config.augment,
+                seed=train_config.seed * EPOCH_SEED_STRIDE + epoch)
+            model.fit(_shard_by_data(dataset), validation_data=val_data, initial_epoch=epoch,
+                      epochs=epoch + 1, steps_per_epoch=steps, callbacks=callbacks,
+                      verbose=verbose)
+    rows = recorder.history
+    if isinstance(strategy, tf.distribute.MultiWorkerMirroredStrategy):
+        # Every worker lets go of the model and its data, then meets the others: a worker
+        # that exited while another still held them left that one hanging at exit.
+        del model, val_data, callbacks, recorder
+        gc.collect()
+        _wait_for_every_worker(strategy)
+    if not chief:
+        return rows
     history = run.read_history()
     if history:
         _draw_learning_curve(run, history)
     return history
+
+
+def _wait_for_every_worker(strategy):
+    """Returns once every worker of a MultiWorkerMirroredStrategy has called it."""
+    if isinstance(strategy, tf.distribute.MultiWorkerMirroredStrategy):
+        count = tf.function(lambda: strategy.run(
+            lambda: tf.distribute.get_replica_context().all_reduce("sum", tf.constant(1.0))))
+        count()
+
+
+def _shard_by_data(dataset):
+    """dataset, split among the workers of a multi-worker strategy by batch element
+    (AutoShardPolicy.DATA): each worker reads every shard and keeps its replicas' slices of
+    each global batch, as MirroredStrategy splits it, so that every batch keeps its exact
+    3D share and the workers' steps add up to a single process's step."""
+    options = tf.data.Options()
+    options.experimental_distribute.auto_shard_policy = tf.data.experimental.AutoShardPolicy.DATA
+    return dataset.with_options(options)
 
 
 def _draw_learning_curve(run, history):

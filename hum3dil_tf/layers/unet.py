@@ -38,12 +38,17 @@ class UNet(keras.layers.Layer):
         filters: widths w_0 (the stem) to w_n (the deepest down block); the up blocks use
             them in reverse. At least 2.
         output_dim: channels of the output feature map (D_f).
+        synchronized: BatchNormalization statistics over the global batch of a tf.distribute
+            strategy's replicas (Keras' `synchronized`), as one process computes them on that
+            batch; False: each replica's own.
     """
 
-    def __init__(self, filters=(32, 64, 128, 256), output_dim=128, **kwargs):
+    def __init__(self, filters=(32, 64, 128, 256), output_dim=128, synchronized=False,
+                 **kwargs):
         super().__init__(**kwargs)
         self.filters = tuple(filters)
         self.output_dim = output_dim
+        self.synchronized = synchronized
         if len(self.filters) < 2:
             raise ValueError(f"filters: expected at least 2 widths, got {self.filters}")
 
@@ -65,9 +70,13 @@ class UNet(keras.layers.Layer):
         def conv(*args, **kwargs):
             return keras.layers.Conv2D(*args, dtype=policy, **kwargs)
 
+        def norm(name):
+            return keras.layers.BatchNormalization(synchronized=self.synchronized, dtype=policy,
+                                                   name=name)
+
         self.stem_conv = conv(self.filters[0], KERNEL_SIZE, strides=2, padding="same",
                               name="stem_conv")
-        self.stem_norm = keras.layers.BatchNormalization(dtype=policy, name="stem_norm")
+        self.stem_norm = norm("stem_norm")
         shape = self._build_chain((self.stem_conv, self.stem_norm), tuple(input_shape))
 
         self.down_blocks = []
@@ -76,9 +85,7 @@ class UNet(keras.layers.Layer):
                 "convs": [keras.layers.SeparableConv2D(width, KERNEL_SIZE, padding="same",
                                                        dtype=policy, name=f"down_{i}_conv_{j}")
                           for j in range(2)],
-                "norms": [keras.layers.BatchNormalization(dtype=policy,
-                                                          name=f"down_{i}_norm_{j}")
-                          for j in range(2)],
+                "norms": [norm(f"down_{i}_norm_{j}") for j in range(2)],
                 "pool": keras.layers.MaxPooling2D(KERNEL_SIZE, strides=2, padding="same",
                                                   dtype=policy, name=f"down_{i}_pool"),
                 "residual": conv(width, 1, strides=2, padding="same",
@@ -97,8 +104,7 @@ class UNet(keras.layers.Layer):
                 "convs": [keras.layers.Conv2DTranspose(width, KERNEL_SIZE, padding="same",
                                                        dtype=policy, name=f"up_{i}_conv_{j}")
                           for j in range(2)],
-                "norms": [keras.layers.BatchNormalization(dtype=policy, name=f"up_{i}_norm_{j}")
-                          for j in range(2)],
+                "norms": [norm(f"up_{i}_norm_{j}") for j in range(2)],
                 "residual": conv(width, 1, padding="same", name=f"up_{i}_residual"),
             }
             self._build_chain((self.upsample, block["residual"]), shape)
@@ -139,5 +145,6 @@ class UNet(keras.layers.Layer):
 
     def get_config(self):
         config = super().get_config()
-        config.update(filters=self.filters, output_dim=self.output_dim)
+        config.update(filters=self.filters, output_dim=self.output_dim,
+                      synchronized=self.synchronized)
         return config
