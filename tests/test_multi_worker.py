@@ -21,7 +21,8 @@ from hum3dil_tf.config import TrainConfig
 from hum3dil_tf.run import Run
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-TIMEOUT_S = 600  # the two workers' run (about 2 minutes on 2 idle cores)
+# The two workers' run: measured 3 to 7 minutes on 2 cores shared with other test runs.
+TIMEOUT_S = 900
 # One global batch of 4 (2 per worker, so one of them has no 3D-labelled example).
 TRAIN_FIELDS = dict(batch_size=4, frac_3d=0.25, steps_per_epoch=3, learning_rate=1e-3, seed=7,
                     augment=True)
