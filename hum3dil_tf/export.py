@@ -19,7 +19,7 @@ Reduced precision (issue 15), each checked against float32 on the same requests
 (precision_change, precision_failures): a SavedModel computed in bfloat16 (precision
 "mixed_bfloat16": hum3dil_tf.model.HUM3DIL's policy, the geometry and outputs float32), and
 an int8 ONNX file `<version>.int8.onnx` beside the float32 one (quantize_onnx: ONNX Runtime's
-dynamic quantisation of the U-Net's and the backbone's weight products).
+dynamic quantisation of the backbone's weight products).
 """
 
 import functools
@@ -57,7 +57,10 @@ QUANTIZATIONS = ("int8",)
 # compute under its dtype policy; the geometry, the point tokens and the joint head stay
 # float32 as in a bfloat16 model.
 QUANTIZED_SCOPES = ("/unet/", "/backbone/")
-QUANTIZED_OPS = ("MatMul", "Conv")
+# The ops quantised there: MatMul, not Conv (the U-Net's): with its convolutions in int8 too,
+# ONNX Runtime ran the small preset 0.65x as fast as in float32 on this AVX2 machine (its
+# ConvInteger is slow; docs/benchmarks.md).
+QUANTIZED_OPS = ("MatMul",)
 DEFAULT_EXPORT_ROOT = "saved_models"
 MODEL_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")  # no path separator, no leading dot
 TEMPORARY = re.compile(r"\.tmp-(\d+)-")  # .tmp-<pid>-...: what an export writes before renaming
@@ -257,15 +260,16 @@ def check_batches(config, data=None, num_examples=4):
 
 
 def quantize_onnx(onnx_path, int8_path):
-    """Writes int8_path (atomically): onnx_path with the weight products of the U-Net and the
-    backbone (QUANTIZED_OPS with a constant weight, in QUANTIZED_SCOPES) quantised to int8 by
-    ONNX Runtime's dynamic quantisation (weights per tensor, activations per call). The
-    geometry, the point tokens and the joint head stay float32, as the outputs.
+    """Writes int8_path (atomically): onnx_path with the weight MatMuls of the backbone
+    (QUANTIZED_OPS with a constant weight, in QUANTIZED_SCOPES) quantised to int8 by ONNX
+    Runtime's dynamic quantisation (weights per tensor, activations per call). The geometry,
+    the point tokens, the joint head and so the outputs stay float32.
 
     reduce_range: 7-bit values, so that the u8 x s8 products of CPUs without VNNI (AVX2,
-    AVX-512 before VNNI) cannot saturate their int16 sums: on the trained small preset (100
-    test examples) full 8-bit ranges moved the joints 3.5 cm on average (MPJPE +0.69 cm),
-    7-bit ones 0.60 cm (MPJPE +0.015 cm); per-channel weights were worse (7.7 cm)."""
+    AVX-512 before VNNI) cannot saturate their int16 sums. On the trained small preset (100
+    test examples, the U-Net's convolutions quantised too) full 8-bit ranges moved the joints
+    3.5 cm on average (MPJPE +0.69 cm), 7-bit ones 0.60 cm (+0.015 cm); per-channel weights
+    were worse (7.7 cm); the backbone alone with 7-bit ranges 0.26 cm (-0.003 cm)."""
     from onnxruntime import quantization  # its import is slow; only an int8 export needs it
 
     graph = onnx.load(onnx_path).graph

@@ -113,21 +113,26 @@ def test_bf16_predictions_follow_float32_on_the_same_weights(spread_checkpoint, 
     assert abs(after["mpjpe_2d_px"] - before["mpjpe_2d_px"]) <= 0.5
 
 
-@pytest.mark.parametrize("options", [
-    dict(precision=BF16),
-    dict(onnx=True, quantize="int8"),
+@pytest.mark.parametrize("options, labelled", [
+    (dict(precision=BF16), True),
+    # int8 in a network of 4 to 16 channels moves the MPJPE of 6 examples by more than a
+    # trained network's (0.3 cm against +0.02 cm on 200: docs/benchmarks.md), so here it is
+    # checked on the unlabelled rig: the mean joint shift (export.SHIFT_TOLERANCE).
+    (dict(onnx=True, quantize="int8"), False),
 ], ids=["bf16_saved_model", "int8_onnx"])
 def test_export_variant_is_checked_against_float32(spread_checkpoint, synthetic_data, tmp_path,
-                                                   options):
-    report = export.export(checkpoint=spread_checkpoint, export_root=str(tmp_path),
-                           data=synthetic_data, num_examples=6, **options)
+                                                   options, labelled):
+    data = synthetic_data if labelled else None
+    report = export.export(checkpoint=spread_checkpoint, export_root=str(tmp_path), data=data,
+                           num_examples=6, **options)
     key = "precision_vs_float32" if "precision" in options else "onnx_quantized_vs_float32"
     change = report[key]
     assert report["precision_tolerance"] == {**export.PRECISION_TOLERANCE,
                                              **export.SHIFT_TOLERANCE}
     assert 0 < change["mean_shift_3d_cm"] and not export.precision_failures(change)
-    for figure, bound in export.PRECISION_TOLERANCE.items():
-        assert abs(change[figure]["change"]) <= bound
+    if labelled:
+        for figure, bound in export.PRECISION_TOLERANCE.items():
+            assert abs(change[figure]["change"]) <= bound
     batch = export.check_batches(smallest_model_config(), synthetic_data, 1)[0]
     if "precision" in options:
         outputs = export.saved_model_function(report["saved_model"])(batch)
@@ -137,16 +142,14 @@ def test_export_variant_is_checked_against_float32(spread_checkpoint, synthetic_
     assert outputs["keypoints_3d"].dtype == outputs["keypoints_2d"].dtype == np.float32
 
 
-def test_quantize_onnx_keeps_the_geometry_and_head_float32(spread_checkpoint, tmp_path):
+def test_quantize_onnx_quantizes_only_the_backbone(spread_checkpoint, tmp_path):
     import onnx
 
     report = export.export(checkpoint=spread_checkpoint, export_root=str(tmp_path), onnx=True,
                            quantize="int8")
     graph = onnx.load(report["onnx_quantized"]).graph
-    quantized = [node.name for node in graph.node
-                 if node.op_type in ("MatMulInteger", "ConvInteger")]
-    assert quantized and all(any(scope in name for scope in export.QUANTIZED_SCOPES)
-                             for name in quantized)
+    quantized = [node.name for node in graph.node if node.op_type == "MatMulInteger"]
+    assert quantized and all("/backbone/" in name for name in quantized)
     assert not [node.name for node in graph.node if "Integer" in node.op_type
                 and any(scope in node.name for scope in ("camera_projection", "joint_head",
                                                          "point_tokens"))]
