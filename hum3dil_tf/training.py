@@ -121,11 +121,13 @@ def best_epoch(history):
 class _CostEstimate(keras.callbacks.Callback):
     """Prints, after the first measured steps of this process, what the whole run will cost.
 
-    The first step (tracing) is left out; the estimate covers the training steps still to go,
-    not validation. On a machine without a GPU a run of more than an hour also gets a pointer
-    to the CPU-sized preset."""
+    The rate is that of the median step among the first MEASURED_STEPS after the first:
+    tf.function traces again when a batch brings a new point count (point buckets), and
+    those steps cost many ordinary ones, so a mean would overstate the cost several-fold.
+    The estimate covers the training steps still to go, not validation. On a machine
+    without a GPU a run of more than an hour also gets a pointer to the CPU-sized preset."""
 
-    MEASURED_STEPS = 5
+    MEASURED_STEPS = 10
 
     def __init__(self, steps_to_go, on_gpu):
         super().__init__()
@@ -142,10 +144,11 @@ class _CostEstimate(keras.callbacks.Callback):
         self._done = True
         if measured < 1:
             return
-        steps_per_s = measured / (self._times[-1] - self._times[0])
+        steps_per_s = 1 / float(np.median(np.diff(self._times)))
         hours = self.steps_to_go / steps_per_s / 3600
-        print(f"\nmeasured {steps_per_s:.2f} training steps/s on this machine: "
-              f"{self.steps_to_go} steps to go = about {hours:.1f} h (validation not included)")
+        print(f"\nmeasured {steps_per_s:.2f} training steps/s on this machine (median of "
+              f"{measured} steps): {self.steps_to_go} steps to go = about {hours:.1f} h "
+              "(validation not included)")
         if not self.on_gpu and hours > 1:
             print("no GPU here: `python train.py --preset small` is the CPU-sized network "
                   "(README, Results); see --epochs and --steps-per-epoch for the budget")

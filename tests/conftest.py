@@ -1,11 +1,27 @@
 """The tests' one fixtures module: quiet TensorFlow, the tiny synthetic dataset and the tiny
 model configs every test module builds on (`from conftest import tiny_model_config`)."""
 
+import contextlib
 import os
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 import pytest  # noqa: E402
+
+# The files whose tests take minutes (subprocesses that train, export and kill), longest
+# first: pytest-xdist hands files to its workers in collection order, and one of these
+# left to the end would run alone while the other worker idles.
+LONGEST_FILES = ("test_faults.py", "test_main_job.py", "test_training.py",
+                 "test_multi_worker.py", "test_precision.py", "test_export.py")
+
+
+def pytest_collection_modifyitems(items):
+    """Collection order: LONGEST_FILES first, in that order, then the rest as collected."""
+    def rank(item):
+        name = item.path.name
+        return LONGEST_FILES.index(name) if name in LONGEST_FILES else len(LONGEST_FILES)
+
+    items.sort(key=rank)  # stable: the order within each file is kept
 
 
 @pytest.fixture(scope="session")
@@ -43,3 +59,17 @@ def smallest_model_config(**overrides):
                   mlp_dim=16)
     fields.update(overrides)
     return tiny_model_config(**fields)
+
+
+@contextlib.contextmanager
+def steps_run_eagerly():
+    """Keras' train, test and predict steps (every tf.function) run eagerly inside: for the
+    tests of what a training run writes, reads back and reports, which would otherwise spend
+    most of their time tracing those steps (the model's own tests trace them)."""
+    import tensorflow as tf
+
+    tf.config.run_functions_eagerly(True)
+    try:
+        yield
+    finally:
+        tf.config.run_functions_eagerly(False)

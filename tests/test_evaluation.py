@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import eval as eval_cli
-from conftest import tiny_model_config
+from conftest import steps_run_eagerly, tiny_model_config
 from hum3dil_tf import evaluation, geometry, report, training
 from hum3dil_tf.config import TrainConfig
 from hum3dil_tf.data import schema
@@ -20,8 +20,10 @@ from hum3dil_tf.run import Run, load_model
 @pytest.fixture(scope="module")
 def run_dir(synthetic_data, tmp_path_factory):
     run = str(tmp_path_factory.mktemp("run"))
-    training.train(tiny_model_config(), TrainConfig(batch_size=4, epochs=1, steps_per_epoch=2),
-                   synthetic_data, run, verbose=0)
+    with steps_run_eagerly():
+        training.train(tiny_model_config(), TrainConfig(batch_size=4, epochs=1,
+                                                        steps_per_epoch=2),
+                       synthetic_data, run, verbose=0)
     return run
 
 

@@ -1,58 +1,43 @@
 """Fault injection: training killed (SIGKILL) at each point where it writes a file of its run,
 then resumed, ends with the same weights, history and best model as an uninterrupted run.
 
-The kills are real: a subprocess trains a tiny config with os.replace wrapped so that the
-process kills itself when it publishes a given file, either just before the rename (the
-temporary half-written, as by a kill mid-write) or just after it. One run goes through every
-write point: its first try fails a write (a file size limit, as `ulimit -f`), each resume is
-killed at the next point, and the last resume completes it. After each fault every file
-under its final name must be whole. Also: the half-written checkpoint and best.keras that
-older versions, which wrote in place, left.
+The kills are real: a new process (tests/fault_killer.py) trains a tiny config with
+os.replace wrapped so that the process kills itself when it publishes a given file, either
+just before the rename (the temporary half-written, as by a kill mid-write) or just after it.
+One run goes through every write point: its first try fails a write (a file size limit, as
+`ulimit -f`), each resume is killed at the next point, and the last resume completes it.
+After each fault every file under its final name must be whole. Also: the half-written
+checkpoint and best.keras that older versions, which wrote in place, left.
+
+Every run here, in-process and killed, runs its train and test steps eagerly
+(tf.config.run_functions_eagerly): what is tested is the run folder's writes, and tracing the
+steps again in each of the nine processes would be most of the test's time.
 """
 
+import multiprocessing
 import os
 import shutil
 import signal
-import subprocess
-import sys
-import textwrap
 
 import keras
 import numpy as np
 import pytest
 
-from conftest import tiny_model_config
+import fault_killer
+from conftest import steps_run_eagerly, tiny_model_config
 from hum3dil_tf import training
 from hum3dil_tf.config import TrainConfig
 from hum3dil_tf.run import Run, RunError, load_model
 
-TESTS = os.path.dirname(os.path.abspath(__file__))
 TRAIN_FIELDS = dict(batch_size=4, frac_3d=0.25, epochs=2, steps_per_epoch=2, learning_rate=1e-3,
                     seed=5)
-KILLER = textwrap.dedent("""
-    import os, resource, signal, sys
-    sys.path.insert(0, {tests!r})
-    target, when, data, run, resume, limit_bytes = sys.argv[1:]
-    if int(limit_bytes):
-        resource.setrlimit(resource.RLIMIT_FSIZE, (int(limit_bytes),) * 2)
-    replace = os.replace
 
-    def killing_replace(src, dst, *args, **kwargs):
-        if os.path.basename(dst) == target:
-            if when == "before":  # a half-written temporary, not renamed
-                os.truncate(src, os.path.getsize(src) // 2)
-            else:
-                replace(src, dst, *args, **kwargs)
-            os.kill(os.getpid(), signal.SIGKILL)
-        return replace(src, dst, *args, **kwargs)
 
-    os.replace = killing_replace
-    from conftest import tiny_model_config
-    from hum3dil_tf import training
-    from hum3dil_tf.config import TrainConfig
-    training.train(tiny_model_config(), TrainConfig(**{fields!r}), data, run,
-                   resume=resume == "resume", verbose=0)
-""").format(tests=TESTS, fields=TRAIN_FIELDS)
+@pytest.fixture(scope="module", autouse=True)
+def eager_steps():
+    """This module's in-process runs step eagerly, as its subprocesses (module docstring)."""
+    with steps_run_eagerly():
+        yield
 
 
 def _train(data, run, resume=False):
@@ -101,12 +86,24 @@ def _assert_same(run, uninterrupted):
 
 
 def _train_in_subprocess(data, run, target="", when="", resume=False, limit_bytes=0):
-    """Trains (or resumes) run in a fresh process that kills itself at the first publication
-    of the file named target (when: "before" or "after" its rename), under a file size
-    limit when limit_bytes; returns the CompletedProcess."""
-    return subprocess.run(
-        [sys.executable, "-c", KILLER, target, when, data, run, "resume" if resume else "new",
-         str(limit_bytes)], capture_output=True, text=True, timeout=600)
+    """Trains (or resumes) run in a new process (fault_killer.train_until_killed) that kills
+    itself at the first publication of the file named target (when: "before" or "after" its
+    rename), under a file size limit when limit_bytes; returns (exit code, its stderr and
+    stdout). A process killed by signal N exits with -N."""
+    context = multiprocessing.get_context("forkserver")
+    # Forked from a server that has imported TensorFlow and the package (not started them).
+    context.set_forkserver_preload(["hum3dil_tf.training", "conftest", "fault_killer"])
+    log_path = f"{run}.log"
+    process = context.Process(target=fault_killer.train_until_killed, args=(
+        target, when, data, run, resume, limit_bytes, TRAIN_FIELDS, log_path))
+    process.start()
+    process.join(timeout=600)
+    if process.exitcode is None:
+        process.kill()
+        process.join()
+        pytest.fail(f"training killed at {target} ({when}) ran over 600 s")
+    with open(log_path) as log:
+        return process.exitcode, log.read()
 
 
 # Each resume is killed at the next point; the comment says what the kill leaves.
@@ -125,14 +122,15 @@ def test_a_run_killed_at_every_write_resumes_to_the_uninterrupted_files(
         synthetic_data, uninterrupted, tmp_path):
     run = Run(str(tmp_path / "run"))
     limit = os.path.getsize(uninterrupted.best_path) // 2  # a checkpoint does not fit
-    done = _train_in_subprocess(synthetic_data, run.path, limit_bytes=limit)
-    assert done.returncode == 1
-    assert "epoch-001.keras: cannot write it ([Errno 27] File too large)" in done.stderr
+    exit_code, log = _train_in_subprocess(synthetic_data, run.path, limit_bytes=limit)
+    assert exit_code == 1
+    assert "epoch-001.keras: cannot write it ([Errno 27] File too large)" in log
     assert not os.listdir(run.checkpoint_dir)  # no checkpoint, no temporary
     _assert_whole(run)
     for target, when in KILL_POINTS:
-        done = _train_in_subprocess(synthetic_data, run.path, target, when, resume=True)
-        assert done.returncode == -signal.SIGKILL, (target, when, done.stderr[-3000:])
+        exit_code, log = _train_in_subprocess(synthetic_data, run.path, target, when,
+                                              resume=True)
+        assert exit_code == -signal.SIGKILL, (target, when, log[-3000:])
         _assert_whole(run)
     _train(synthetic_data, run.path, resume=True)
     _assert_same(run, uninterrupted)
@@ -140,8 +138,8 @@ def test_a_run_killed_at_every_write_resumes_to_the_uninterrupted_files(
 
 def test_killed_writing_config_json_leaves_no_run(synthetic_data, tmp_path):
     run = Run(str(tmp_path / "run"))
-    done = _train_in_subprocess(synthetic_data, run.path, "config.json", "before")
-    assert done.returncode == -signal.SIGKILL, done.stderr[-3000:]
+    exit_code, log = _train_in_subprocess(synthetic_data, run.path, "config.json", "before")
+    assert exit_code == -signal.SIGKILL, log[-3000:]
     assert not run.exists() and not run.checkpoints()
     with pytest.raises(RunError, match="not a training run folder"):
         _train(synthetic_data, run.path, resume=True)

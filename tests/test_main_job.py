@@ -37,7 +37,7 @@ def test_train_generates_the_default_data_and_says_what_the_run_costs(main_job):
     info = json.loads((cwd / "data" / "synthetic" / "dataset.json").read_text())
     assert sum(split["examples"] for split in info["counts"].values()) == 40
     assert "training on the CPU" in train or "training on 1 GPU" in train
-    assert "training steps/s on this machine: 6 steps to go" in train
+    assert "training steps/s on this machine (median of 5 steps): 6 steps to go" in train
     runs = list((cwd / "runs").glob("*/best.keras"))
     assert len(runs) == 1
 

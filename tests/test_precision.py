@@ -10,7 +10,7 @@ import keras
 import numpy as np
 import pytest
 import tensorflow as tf
-from conftest import smallest_model_config, tiny_model_config
+from conftest import smallest_model_config, steps_run_eagerly, tiny_model_config
 
 import train as train_cli
 from benchmarks import common
@@ -70,9 +70,10 @@ def test_bf16_computes_the_network_and_keeps_geometry_and_outputs_float32(backbo
 
 def test_a_bf16_run_saves_its_policy_and_evaluates_in_bf16(synthetic_data, tmp_path):
     run = Run(str(tmp_path / "run"))
-    training.train(tiny_model_config(), TrainConfig(batch_size=4, epochs=1, steps_per_epoch=2,
-                                                    precision=BF16),
-                   synthetic_data, run.path, verbose=0)
+    with steps_run_eagerly():
+        training.train(tiny_model_config(), TrainConfig(batch_size=4, epochs=1,
+                                                        steps_per_epoch=2, precision=BF16),
+                       synthetic_data, run.path, verbose=0)
     assert run.read_config()["train"]["precision"] == BF16
     assert np.isfinite(run.read_history()[0]["loss"])
     model = load_model(run.best_path)
@@ -113,19 +114,30 @@ def test_bf16_predictions_follow_float32_on_the_same_weights(spread_checkpoint, 
     assert abs(after["mpjpe_2d_px"] - before["mpjpe_2d_px"]) <= 0.5
 
 
-@pytest.mark.parametrize("options, labelled", [
-    (dict(precision=BF16), True),
-    # int8 in a network of 4 to 16 channels moves the MPJPE of 6 examples by more than a
-    # trained network's (0.3 cm against +0.02 cm on 200: docs/benchmarks.md), so here it is
-    # checked on the unlabelled rig: the mean joint shift (export.SHIFT_TOLERANCE).
-    (dict(onnx=True, quantize="int8"), False),
-], ids=["bf16_saved_model", "int8_onnx"])
-def test_export_variant_is_checked_against_float32(spread_checkpoint, synthetic_data, tmp_path,
-                                                   options, labelled):
-    data = synthetic_data if labelled else None
-    report = export.export(checkpoint=spread_checkpoint, export_root=str(tmp_path), data=data,
-                           num_examples=6, **options)
-    key = "precision_vs_float32" if "precision" in options else "onnx_quantized_vs_float32"
+@pytest.fixture(scope="module")
+def bf16_export(spread_checkpoint, synthetic_data, tmp_path_factory):
+    """export.export's report of the bfloat16 SavedModel of spread_checkpoint, checked
+    against float32 on 6 labelled test examples."""
+    return export.export(checkpoint=spread_checkpoint, data=synthetic_data, num_examples=6,
+                         export_root=str(tmp_path_factory.mktemp("bf16")), precision=BF16)
+
+
+@pytest.fixture(scope="module")
+def int8_export(spread_checkpoint, tmp_path_factory):
+    """export.export's report of the ONNX export of spread_checkpoint and its int8 variant.
+    int8 in a network of 4 to 16 channels moves the MPJPE of 6 examples by more than a trained
+    network's (0.3 cm against +0.02 cm on 200: docs/benchmarks.md), so it is checked on the
+    unlabelled rig: the mean joint shift (export.SHIFT_TOLERANCE)."""
+    return export.export(checkpoint=spread_checkpoint, data=None, num_examples=6,
+                         export_root=str(tmp_path_factory.mktemp("int8")), onnx=True,
+                         quantize="int8")
+
+
+@pytest.mark.parametrize("variant", ["bf16_export", "int8_export"])
+def test_export_variant_is_checked_against_float32(variant, synthetic_data, request):
+    report = request.getfixturevalue(variant)
+    labelled = variant == "bf16_export"
+    key = "precision_vs_float32" if labelled else "onnx_quantized_vs_float32"
     change = report[key]
     assert report["precision_tolerance"] == {**export.PRECISION_TOLERANCE,
                                              **export.SHIFT_TOLERANCE}
@@ -134,7 +146,7 @@ def test_export_variant_is_checked_against_float32(spread_checkpoint, synthetic_
         for figure, bound in export.PRECISION_TOLERANCE.items():
             assert abs(change[figure]["change"]) <= bound
     batch = export.check_batches(smallest_model_config(), synthetic_data, 1)[0]
-    if "precision" in options:
+    if labelled:
         outputs = export.saved_model_function(report["saved_model"])(batch)
     else:
         assert os.path.isfile(report["onnx_quantized"])
@@ -142,12 +154,10 @@ def test_export_variant_is_checked_against_float32(spread_checkpoint, synthetic_
     assert outputs["keypoints_3d"].dtype == outputs["keypoints_2d"].dtype == np.float32
 
 
-def test_quantize_onnx_quantizes_only_the_backbone(spread_checkpoint, tmp_path):
+def test_quantize_onnx_quantizes_only_the_backbone(int8_export):
     import onnx
 
-    report = export.export(checkpoint=spread_checkpoint, export_root=str(tmp_path), onnx=True,
-                           quantize="int8")
-    graph = onnx.load(report["onnx_quantized"]).graph
+    graph = onnx.load(int8_export["onnx_quantized"]).graph
     quantized = [node.name for node in graph.node if node.op_type == "MatMulInteger"]
     assert quantized and all("/backbone/" in name for name in quantized)
     assert not [node.name for node in graph.node if "Integer" in node.op_type
@@ -183,9 +193,7 @@ def test_export_cli_refuses_impossible_precision_options(spread_checkpoint, tmp_
     assert not os.listdir(tmp_path)  # refused before writing
 
 
-def test_bf16_saved_model_signature_is_the_float32_one(spread_checkpoint, tmp_path):
-    report = export.export(checkpoint=spread_checkpoint, export_root=str(tmp_path),
-                           precision=BF16)
-    served = tf.saved_model.load(report["saved_model"]).signatures[signature.SIGNATURE_NAME]
+def test_bf16_saved_model_signature_is_the_float32_one(bf16_export):
+    served = tf.saved_model.load(bf16_export["saved_model"]).signatures[signature.SIGNATURE_NAME]
     assert {name: spec.dtype for name, spec in served.structured_outputs.items()} == {
         name: spec.dtype for name, spec in signature.OUTPUT_SPECS.items()}

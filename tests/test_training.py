@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import train as train_cli
-from conftest import tiny_model_config
+from conftest import steps_run_eagerly, tiny_model_config
 from hum3dil_tf import losses, training
 from hum3dil_tf.config import TrainConfig, get_preset
 from hum3dil_tf.data import pipeline, schema, statistics
@@ -35,7 +35,15 @@ def _weights(path):
     return [np.asarray(w) for w in keras.saving.load_model(path).weights]
 
 
+@pytest.fixture
+def eager_steps():
+    """The test's train and test steps run eagerly (conftest.steps_run_eagerly)."""
+    with steps_run_eagerly():
+        yield
+
+
 def test_run_folder_layout_and_resume_matches_uninterrupted(synthetic_data, tmp_path):
+    """Graph-mode steps, as users train (tests/test_faults.py resumes eager runs)."""
     config = tiny_model_config()
     whole = str(tmp_path / "whole")
     history = training.train(config, _train_config(), synthetic_data, whole, verbose=0)
@@ -72,7 +80,7 @@ def test_run_folder_layout_and_resume_matches_uninterrupted(synthetic_data, tmp_
         np.testing.assert_array_equal(a, b)  # bit-identical
 
 
-def test_resume_needs_a_run_and_the_same_settings(synthetic_data, tmp_path):
+def test_resume_needs_a_run_and_the_same_settings(synthetic_data, tmp_path, eager_steps):
     with pytest.raises(RunError, match="not a training run folder"):
         training.train(tiny_model_config(), _train_config(), synthetic_data,
                        str(tmp_path / "empty"), resume=True, verbose=0)
