@@ -8,22 +8,6 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 import pytest  # noqa: E402
 
-# The files whose tests take minutes (subprocesses that train, export and kill), longest
-# first: pytest-xdist hands files to its workers in collection order, and one of these
-# left to the end would run alone while the other worker idles.
-LONGEST_FILES = ("test_faults.py", "test_main_job.py", "test_training.py",
-                 "test_multi_worker.py", "test_precision.py", "test_export.py")
-
-
-def pytest_collection_modifyitems(items):
-    """Collection order: LONGEST_FILES first, in that order, then the rest as collected."""
-    def rank(item):
-        name = item.path.name
-        return LONGEST_FILES.index(name) if name in LONGEST_FILES else len(LONGEST_FILES)
-
-    items.sort(key=rank)  # stable: the order within each file is kept
-
-
 @pytest.fixture(scope="session")
 def synthetic_data(tmp_path_factory):
     """A tiny synthetic dataset (48 examples, a third with 3D labels in train), made once."""
