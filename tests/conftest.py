@@ -8,6 +8,7 @@ os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 
 import pytest  # noqa: E402
 
+
 @pytest.fixture(scope="session")
 def synthetic_data(tmp_path_factory):
     """A tiny synthetic dataset (48 examples, a third with 3D labels in train), made once."""
