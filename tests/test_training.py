@@ -227,3 +227,18 @@ def test_mirrored_strategy_on_two_logical_cpus(synthetic_data, tmp_path):
     loss = float(done.stdout.split("LOSS")[-1])
     assert np.isfinite(loss)
     assert os.path.exists(tmp_path / "run" / "checkpoints" / "epoch-001.keras")
+
+
+def test_cost_estimate_is_the_median_step_not_the_traces(monkeypatch, capsys):
+    # Batch-end times (s): two steps of 9 s (tf.function traces for new point counts) among
+    # steps of 1 s; the first step is left out.
+    times = iter(np.cumsum([0, 1, 9, 1, 1, 1, 1, 1, 1, 1, 9]).tolist())
+    monkeypatch.setattr(training.time, "perf_counter", lambda: next(times))
+    estimate = training._CostEstimate(steps_to_go=7200, on_gpu=False)
+    for batch in range(11):
+        estimate.on_train_batch_end(batch)
+    estimate.on_train_batch_end(11)  # measured once: perf_counter is not read again
+    out = capsys.readouterr().out
+    assert ("measured 1.00 training steps/s on this machine (median of 10 steps): 7200 steps "
+            "to go = about 2.0 h") in out
+    assert "no GPU here: `python train.py --preset small`" in out
