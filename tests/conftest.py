@@ -58,3 +58,10 @@ def steps_run_eagerly():
         yield
     finally:
         tf.config.run_functions_eagerly(False)
+
+
+@pytest.fixture
+def eager_steps():
+    """The test's train, test and predict steps run eagerly (steps_run_eagerly)."""
+    with steps_run_eagerly():
+        yield

@@ -34,7 +34,7 @@ TRAIN_FIELDS = dict(batch_size=4, frac_3d=0.25, epochs=2, steps_per_epoch=2, lea
 
 
 @pytest.fixture(scope="module", autouse=True)
-def eager_steps():
+def eager_module():
     """This module's in-process runs step eagerly, as its subprocesses (module docstring)."""
     with steps_run_eagerly():
         yield

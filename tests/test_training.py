@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import train as train_cli
-from conftest import steps_run_eagerly, tiny_model_config
+from conftest import tiny_model_config
 from hum3dil_tf import losses, training
 from hum3dil_tf.config import TrainConfig, get_preset
 from hum3dil_tf.data import pipeline, schema, statistics
@@ -33,13 +33,6 @@ def _train_config(**overrides):
 
 def _weights(path):
     return [np.asarray(w) for w in keras.saving.load_model(path).weights]
-
-
-@pytest.fixture
-def eager_steps():
-    """The test's train and test steps run eagerly (conftest.steps_run_eagerly)."""
-    with steps_run_eagerly():
-        yield
 
 
 def test_run_folder_layout_and_resume_matches_uninterrupted(synthetic_data, tmp_path):
