@@ -144,13 +144,17 @@ def _undistort(u_px, v_px, intrinsic):
     point iteration); intrinsic [..., 9]."""
     f_u, f_v, c_u, c_v, k1, k2, p1, p2, k3 = tf.unstack(intrinsic[..., None, :], axis=-1)
     u_distorted, v_distorted = (u_px - c_u) / f_u, (v_px - c_v) / f_v
-    u, v = u_distorted, v_distorted
-    for _ in range(UNDISTORTION_STEPS):
+
+    def step(u, v):
         r2 = u * u + v * v
         radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        u, v = ((u_distorted - 2.0 * p1 * u * v - p2 * (r2 + 2.0 * u * u)) / radial,
+        return ((u_distorted - 2.0 * p1 * u * v - p2 * (r2 + 2.0 * u * u)) / radial,
                 (v_distorted - p1 * (r2 + 2.0 * v * v) - 2.0 * p2 * u * v) / radial)
-    return u, v
+
+    # A graph loop, not 20 unrolled steps: a third of a traced model's ops were these (only
+    # calibration flows through them, so no gradient is built for them).
+    return tf.while_loop(lambda u, v: True, step, (u_distorted, v_distorted),
+                         maximum_iterations=UNDISTORTION_STEPS)
 
 
 def _rolling_shutter_motion(calibration, metadata):
