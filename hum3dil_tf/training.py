@@ -121,9 +121,10 @@ def best_epoch(history):
 class _CostEstimate(keras.callbacks.Callback):
     """Prints, after the first measured steps of this process, what the whole run will cost.
 
-    The rate is that of the median step among the first MEASURED_STEPS after the first:
-    tf.function traces again when a batch brings a new point count (point buckets), and
-    those steps cost many ordinary ones, so a mean would overstate the cost several-fold.
+    The rate is that of the median step among the first MEASURED_STEPS after the first: a
+    few early steps cost many ordinary ones (the step traced once more, relaxed, when the
+    batches' point count first changes under point buckets; the input pipeline still filling
+    its shuffle buffer), so a mean would overstate the cost several-fold.
     The estimate covers the training steps still to go, not validation. On a machine
     without a GPU a run of more than an hour also gets a pointer to the CPU-sized preset."""
 

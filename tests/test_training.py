@@ -223,7 +223,7 @@ def test_mirrored_strategy_on_two_logical_cpus(synthetic_data, tmp_path):
 
 
 def test_cost_estimate_is_the_median_step_not_the_traces(monkeypatch, capsys):
-    # Batch-end times (s): two steps of 9 s (tf.function traces for new point counts) among
+    # Batch-end times (s): two slow steps of 9 s (a retrace, a pipeline still filling) among
     # steps of 1 s; the first step is left out.
     times = iter(np.cumsum([0, 1, 9, 1, 1, 1, 1, 1, 1, 1, 9]).tolist())
     monkeypatch.setattr(training.time, "perf_counter", lambda: next(times))
