@@ -24,7 +24,12 @@ TRAIN_FLAGS = {
     "epochs": ("--epochs", None),
     "steps_per_epoch": ("--steps-per-epoch", "0: one pass over the train split"),
     "learning_rate": ("--lr", None),
-    "lr_decay_rate": ("--lr-decay", "learning-rate factor applied once per epoch, in (0, 1]"),
+    "lr_decay_rate": ("--lr-decay", "learning-rate factor applied once per epoch, in (0, 1] "
+                                    "(--lr-schedule exponential)"),
+    "lr_schedule": ("--lr-schedule", "exponential (the paper's: --lr-decay once per epoch) or "
+                                     "cosine (to 0 over the run)"),
+    "warmup_steps": ("--warmup-steps", "the learning rate ramps up linearly over these first "
+                                       "steps (0: none)"),
     "seed": ("--seed", "seed of the data order, the initial weights and the Fourier features"),
     "augment": ("--augment", "flip / point jitter / colour jitter (not in the paper)"),
     "precision": ("--precision", "Keras dtype policy: float32, or mixed_bfloat16 (bfloat16 "

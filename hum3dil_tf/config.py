@@ -14,6 +14,8 @@ BACKBONES = ("transformer", "pointnet", "pointnet++")
 # U-Net and the backbone in bfloat16 with float32 weights; the geometry, losses and outputs
 # stay float32 (hum3dil_tf.model.HUM3DIL).
 PRECISIONS = ("float32", "mixed_bfloat16")
+# TrainConfig.lr_schedule: its names (hum3dil_tf.schedules makes them).
+LR_SCHEDULES = ("exponential", "cosine")
 
 
 class _JsonConfig:
@@ -110,7 +112,9 @@ class ModelConfig(_JsonConfig):
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig(_JsonConfig):
-    """Optimisation. lr_decay_rate is applied once per epoch (exponential decay, staircase).
+    """Optimisation. The learning rate follows lr_schedule (hum3dil_tf.schedules): the paper's
+    "exponential" applies lr_decay_rate once per epoch (staircase); "cosine" decays it to 0 over
+    the run; warmup_steps > 0 ramps it up linearly over the first steps.
 
     Raises ValueError naming the field for a value out of range (NaN and infinity included).
     """
@@ -124,7 +128,9 @@ class TrainConfig(_JsonConfig):
     epochs: int = 50
     steps_per_epoch: int = 0  # 0: one pass over the train split per epoch
     learning_rate: float = 1e-4
-    lr_decay_rate: float = 0.99
+    lr_decay_rate: float = 0.99  # "exponential" only
+    lr_schedule: str = "exponential"  # one of LR_SCHEDULES
+    warmup_steps: int = 0
     seed: int = 0  # < 2**32 (NumPy's seed range)
     augment: bool = False  # not in the paper; --augment turns it on
     precision: str = "float32"  # one of PRECISIONS: the model's Keras dtype policy
@@ -132,7 +138,11 @@ class TrainConfig(_JsonConfig):
     def __post_init__(self):
         if self.precision not in PRECISIONS:
             raise ValueError(f"precision: expected one of {PRECISIONS}, got {self.precision!r}")
-        for field in ("batch_size", "point_buckets", "epochs", "steps_per_epoch", "seed"):
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(
+                f"lr_schedule: expected one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
+        for field in ("batch_size", "point_buckets", "epochs", "steps_per_epoch", "warmup_steps",
+                      "seed"):
             value = getattr(self, field)
             if not isinstance(value, int) or isinstance(value, bool):
                 raise ValueError(f"{field}: expected an integer, got {value!r}")
@@ -148,6 +158,7 @@ class TrainConfig(_JsonConfig):
              "an integer >= 0 (0: one pass over the train split)"),
             ("learning_rate", 0 < self.learning_rate < float("inf"), "a finite number > 0"),
             ("lr_decay_rate", 0 < self.lr_decay_rate <= 1, "a factor in (0, 1]"),
+            ("warmup_steps", self.warmup_steps >= 0, "an integer >= 0 (0: no warm-up)"),
             ("seed", 0 <= self.seed < 2**32, "an integer in [0, 2**32)"),
         )
         for field, ok, expected in checks:

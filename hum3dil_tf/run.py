@@ -29,7 +29,9 @@ from hum3dil_tf.model import HUM3DIL
 
 DEFAULT_RUNS_DIR = "runs"
 MONITOR = "val_mpjpe_3d_cm"  # best.keras has the lowest value of this history column
-# TrainConfig fields that --resume may change: more epochs continue a finished run.
+# TrainConfig fields that --resume may change: more epochs continue a finished run (but one
+# with a cosine schedule, which spans the run's epochs: its checkpoints' optimizer would
+# train the epochs added at a rate of 0).
 RESUMABLE_FIELDS = ("epochs",)
 _EPOCH_FILE = re.compile(r"epoch-(\d+)\.keras")
 _TEMPORARY = re.compile(r"\..+\.tmp-\d+(\.\w+)?")
@@ -170,7 +172,9 @@ class Run:
             for name in names:
                 old = stored[section].get(name, "absent")
                 new = config[section].get(name, "absent")
-                if old != new and not (section == "train" and name in RESUMABLE_FIELDS):
+                resumable = (section == "train" and name in RESUMABLE_FIELDS
+                             and stored["train"].get("lr_schedule") != "cosine")
+                if old != new and not resumable:
                     differences.append(f"{section}.{name} {new} (the run's: {old})")
         if stored["data"] != config["data"]:
             differences.append(f"data {config['data']} (the run's: {stored['data']})")

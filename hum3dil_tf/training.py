@@ -27,7 +27,7 @@ import keras
 import numpy as np
 import tensorflow as tf
 
-from hum3dil_tf import losses, plots
+from hum3dil_tf import losses, plots, schedules
 from hum3dil_tf.data import pipeline, schema, statistics
 from hum3dil_tf.model import build_model
 from hum3dil_tf.run import DEFAULT_RUNS_DIR  # noqa: F401  (train.py, experiments)
@@ -38,11 +38,9 @@ COUNTED_SPLITS = ("train", "val")
 
 
 def make_optimizer(train_config, steps_per_epoch):
-    """Adam with the learning rate multiplied by lr_decay_rate once per epoch."""
-    schedule = keras.optimizers.schedules.ExponentialDecay(
-        train_config.learning_rate, decay_steps=steps_per_epoch,
-        decay_rate=train_config.lr_decay_rate, staircase=True)
-    return keras.optimizers.Adam(learning_rate=schedule)
+    """Adam with train_config's learning-rate schedule (hum3dil_tf.schedules)."""
+    return keras.optimizers.Adam(
+        learning_rate=schedules.make_schedule(train_config, steps_per_epoch))
 
 
 STRATEGIES = ("default", "mirrored", "multi_worker")

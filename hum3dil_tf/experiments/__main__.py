@@ -32,6 +32,8 @@ COMMON_FLAGS = {
     "batch_size": ("--batch-size", None),
     "learning_rate": ("--lr", None),
     "lr_decay_rate": ("--lr-decay", None),
+    "lr_schedule": ("--lr-schedule", "exponential (--lr-decay once per epoch) or cosine"),
+    "warmup_steps": ("--warmup-steps", None),
     "seed": ("--seed", None),
     "augment": ("--augment", "flip / point jitter / colour jitter (not in the paper)"),
 }

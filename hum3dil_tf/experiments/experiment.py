@@ -97,7 +97,10 @@ def describe_budget(train_config):
     """One sentence on the training budget of train_config (for the result tables)."""
     t = train_config
     steps = t.epochs * t.steps_per_epoch
+    schedule = (f"x{t.lr_decay_rate:g} per epoch" if t.lr_schedule == "exponential"
+                else "cosine to 0")
+    if t.warmup_steps:
+        schedule += f", warm-up {t.warmup_steps} steps"
     return (f"{steps} steps ({t.epochs} epoch{'s' if t.epochs > 1 else ''} of "
             f"{t.steps_per_epoch}), batch {t.batch_size}, learning rate {t.learning_rate:g} "
-            f"(x{t.lr_decay_rate:g} per epoch), seed {t.seed}, "
-            f"augmentation {'on' if t.augment else 'off'}")
+            f"({schedule}), seed {t.seed}, augmentation {'on' if t.augment else 'off'}")
