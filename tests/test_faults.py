@@ -14,7 +14,6 @@ Every run here, in-process and killed, runs its train and test steps eagerly
 steps again in each of the nine processes would be most of the test's time.
 """
 
-import multiprocessing
 import os
 import shutil
 import signal
@@ -24,6 +23,7 @@ import numpy as np
 import pytest
 
 import fault_killer
+import train_process
 from conftest import steps_run_eagerly, tiny_model_config
 from hum3dil_tf import training
 from hum3dil_tf.config import TrainConfig
@@ -90,18 +90,10 @@ def _train_in_subprocess(data, run, target="", when="", resume=False, limit_byte
     itself at the first publication of the file named target (when: "before" or "after" its
     rename), under a file size limit when limit_bytes; returns (exit code, its stderr and
     stdout). A process killed by signal N exits with -N."""
-    context = multiprocessing.get_context("forkserver")
-    # Forked from a server that has imported TensorFlow and the package (not started them).
-    context.set_forkserver_preload(["hum3dil_tf.training", "conftest", "fault_killer"])
     log_path = f"{run}.log"
-    process = context.Process(target=fault_killer.train_until_killed, args=(
-        target, when, data, run, resume, limit_bytes, TRAIN_FIELDS, log_path))
-    process.start()
-    process.join(timeout=600)
-    if process.exitcode is None:
-        process.kill()
-        process.join()
-        pytest.fail(f"training killed at {target} ({when}) ran over 600 s")
+    process = train_process.start(fault_killer.train_until_killed, target, when, data, run,
+                                  resume, limit_bytes, TRAIN_FIELDS, log_path)
+    train_process.wait([process], 600, f"training killed at {target} ({when})")
     with open(log_path) as log:
         return process.exitcode, log.read()
 

@@ -248,13 +248,15 @@ def test_training_lowers_the_loss_and_test_step_reports_mpjpe():
 def test_train_step_scales_the_loss_for_a_loss_scale_optimizer():
     # The LossScaleOptimizer divides the gradients by its scale: the same step as plain SGD
     # only when train_step scaled the loss (optimizer.scale_loss) before the gradients.
+    # Eager steps: the arithmetic of one step is what is tested, not its tracing (the test
+    # above trains in graph mode).
     inputs, labels = pedestrian_batch(TINY, 40)
     weights = []
     for optimizer in (keras.optimizers.SGD(0.1),
                       keras.optimizers.LossScaleOptimizer(keras.optimizers.SGD(0.1))):
         keras.utils.set_random_seed(0)
         model = build_model(TINY)
-        model.compile(optimizer=optimizer, loss=losses.HUM3DILLoss())
+        model.compile(optimizer=optimizer, loss=losses.HUM3DILLoss(), run_eagerly=True)
         model.train_on_batch(inputs, labels)
         weights.append(model.get_weights())
     for plain, scaled in zip(*weights):

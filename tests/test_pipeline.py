@@ -324,18 +324,30 @@ def test_bucketed_batches_hold_the_padded_batches_examples_and_points(mixed_root
     assert any(x["points_mask"].shape[1] < CONFIG.max_points for x, _ in bucketed)
 
 
-@pytest.mark.parametrize("backbone", ["transformer", "pointnet", "pointnet++"])
-def test_a_model_gives_the_same_loss_on_a_bucketed_batch(mixed_root, backbone):
+def _bucketed_loss_config(**overrides):
     from conftest import tiny_model_config
 
+    return tiny_model_config(crop_height_px=16, crop_width_px=8, max_points=16, **overrides)
+
+
+@pytest.fixture(scope="module")
+def fewest_points_batch(mixed_root):
+    """The bucketed training batch of mixed_root with the fewest point rows (x, y), made once
+    for every backbone (the batches do not depend on it)."""
+    root, _ = mixed_root
+    batches = first_batches(pipeline.build_dataset(
+        root, "train", _bucketed_loss_config(), 8, True, frac_3d=0.375, point_buckets=BUCKETS,
+        augment=True, seed=3), pipeline.BUCKET_WINDOW_BATCHES)
+    return min(batches, key=lambda batch: batch[0]["points_mask"].shape[1])
+
+
+@pytest.mark.parametrize("backbone", ["transformer", "pointnet", "pointnet++"])
+def test_a_model_gives_the_same_loss_on_a_bucketed_batch(fewest_points_batch, backbone):
     from hum3dil_tf import losses
     from hum3dil_tf.model import build_model
 
-    root, _ = mixed_root
-    config = tiny_model_config(crop_height_px=16, crop_width_px=8, max_points=16,
-                               backbone=backbone)
-    bucketed, _ = bucketed_and_padded(root, config, 8, 0.375, seed=3)
-    x, y = min(bucketed, key=lambda batch: batch[0]["points_mask"].shape[1])
+    config = _bucketed_loss_config(backbone=backbone)
+    x, y = fewest_points_batch
     assert x["points_mask"].shape[1] < config.max_points
     model = build_model(config)
     loss = losses.HUM3DILLoss()

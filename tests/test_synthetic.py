@@ -42,6 +42,20 @@ def _files(root):
             if p.is_file()}
 
 
+def test_a_small_dataset_is_made_without_a_worker_pool(tmp_path, monkeypatch):
+    asked = []
+
+    def recorded(specs, seed, config, workers):
+        asked.append(workers)
+        return iter(())
+
+    monkeypatch.setattr(generator, "serialized_examples", recorded)
+    for num in (generator.POOL_MIN_EXAMPLES - 1, generator.POOL_MIN_EXAMPLES):
+        generator.generate_dataset(str(tmp_path / str(num)), num, SEED, config=CONFIG,
+                                   progress=False)
+    assert asked == [1, 2]
+
+
 def test_same_bytes_for_a_seed_whatever_the_workers(dataset, tmp_path):
     root, _, _ = dataset
     generator.generate_dataset(str(tmp_path / "two"), NUM, SEED, workers=2, config=CONFIG,

@@ -1,28 +1,24 @@
 """train.py / hum3dil_tf.training: run folder, resume determinism, settings checked on
-resume, flags checked at parse time, mirrored strategy."""
+resume, flags checked at parse time, the mirrored and multi-worker strategies."""
 
 import dataclasses
 import json
 import os
 import shutil
-import subprocess
-import sys
-import textwrap
+import socket
 
 import keras
 import numpy as np
 import pytest
 
 import train as train_cli
+import train_process
 from conftest import tiny_model_config
 from hum3dil_tf import losses, training
 from hum3dil_tf.config import TrainConfig, get_preset
 from hum3dil_tf.data import pipeline, schema, statistics
 from hum3dil_tf.model import build_model
 from hum3dil_tf.run import Run, RunError
-
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
 
 def _train_config(**overrides):
     fields = dict(batch_size=4, frac_3d=0.25, epochs=2, steps_per_epoch=3, learning_rate=1e-3,
@@ -35,11 +31,27 @@ def _weights(path):
     return [np.asarray(w) for w in keras.saving.load_model(path).weights]
 
 
-def test_run_folder_layout_and_resume_matches_uninterrupted(synthetic_data, tmp_path):
-    """Graph-mode steps, as users train (tests/test_faults.py resumes eager runs)."""
+@pytest.fixture(scope="module")
+def graph_run(synthetic_data, tmp_path_factory):
+    """An uninterrupted run of _train_config() with graph-mode steps, as users train
+    (tests/test_faults.py resumes eager runs): (run folder, history rows)."""
+    whole = str(tmp_path_factory.mktemp("graph_run") / "whole")
+    return whole, training.train(tiny_model_config(), _train_config(), synthetic_data, whole,
+                                 verbose=0)
+
+
+def _killed_before_last_checkpoint(run, copy):
+    """copy: a copy of run as a kill before epoch 2's checkpoint leaves it (the history row
+    of epoch 2 written)."""
+    shutil.copytree(run, copy)
+    os.remove(os.path.join(copy, "checkpoints", "epoch-002.keras"))
+    return str(copy)
+
+
+def test_run_folder_layout_and_resume_matches_uninterrupted(synthetic_data, graph_run,
+                                                            tmp_path):
     config = tiny_model_config()
-    whole = str(tmp_path / "whole")
-    history = training.train(config, _train_config(), synthetic_data, whole, verbose=0)
+    whole, history = graph_run
     assert [row["epoch"] for row in history] == [0, 1]
     # The rate of each epoch's steps, and how many records of the declared ones were read.
     assert [row["learning_rate"] for row in history] == pytest.approx([1e-3, 0.99e-3])
@@ -58,8 +70,7 @@ def test_run_folder_layout_and_resume_matches_uninterrupted(synthetic_data, tmp_
     np.testing.assert_allclose(np.asarray(prior), statistics.mean_pose_box_m(synthetic_data),
                                atol=1e-6)
 
-    parts = str(tmp_path / "parts")
-    training.train(config, _train_config(epochs=1), synthetic_data, parts, verbose=0)
+    parts = _killed_before_last_checkpoint(whole, tmp_path / "parts")
     with pytest.raises(FileExistsError, match="--resume"):
         training.train(config, _train_config(), synthetic_data, parts, verbose=0)
     training.train(config, _train_config(), synthetic_data, parts, resume=True, verbose=0)
@@ -99,6 +110,21 @@ def test_resume_needs_a_run_and_the_same_settings(synthetic_data, tmp_path, eage
         training.train(tiny_model_config(), _train_config(), synthetic_data, run, verbose=0)
 
 
+def test_more_epochs_continue_a_run_but_one_whose_cosine_schedule_has_ended(tmp_path):
+    for schedule in ("exponential", "cosine"):
+        run = Run(str(tmp_path / schedule))
+        run.write_config(Run.config(tiny_model_config(),
+                                    _train_config(epochs=1, lr_schedule=schedule), "data",
+                                    "default"))
+        longer = Run.config(tiny_model_config(), _train_config(epochs=3, lr_schedule=schedule),
+                            "data", "default")
+        if schedule == "cosine":
+            with pytest.raises(RunError, match=r"train.epochs 3 \(the run's: 1\)"):
+                run.check_resume(longer)
+        else:
+            run.check_resume(longer)
+
+
 def test_data_is_counted_once_and_checked_before_training(synthetic_data, tmp_path, capsys):
     data = tmp_path / "data"
     shutil.copytree(synthetic_data, data)
@@ -122,6 +148,9 @@ def test_data_is_counted_once_and_checked_before_training(synthetic_data, tmp_pa
     (["--lambda", "nan"], "argument --lambda: lambda_2d"),
     (["--lr-decay", "-1"], "argument --lr-decay: lr_decay_rate: expected a factor in (0, 1]"),
     (["--lr-decay", "1.5"], "argument --lr-decay"),
+    (["--lr-schedule", "linear"],
+     "argument --lr-schedule: lr_schedule: expected one of ('exponential', 'cosine')"),
+    (["--warmup-steps", "-1"], "argument --warmup-steps: warmup_steps: expected an integer >= 0"),
     (["--epochs", "0"], "argument --epochs: epochs: expected an integer >= 1"),
     (["--epochs", "-1"], "argument --epochs"),
     (["--steps-per-epoch", "-1"], "argument --steps-per-epoch: steps_per_epoch"),
@@ -196,30 +225,80 @@ def test_train_step_fits_one_batch_from_the_mean_pose(synthetic_data):
 
 
 def test_mirrored_strategy_on_two_logical_cpus(synthetic_data, tmp_path):
-    # Logical devices must be set before TensorFlow starts, hence a fresh process.
-    script = textwrap.dedent(f"""
-        import tensorflow as tf
-        cpu = tf.config.list_physical_devices("CPU")[0]
-        tf.config.set_logical_device_configuration(
-            cpu, [tf.config.LogicalDeviceConfiguration()] * 2)
-        import sys
-        sys.path.insert(0, {os.path.join(REPO, "tests")!r})
-        from conftest import tiny_model_config
-        from hum3dil_tf import training
-        from hum3dil_tf.config import TrainConfig
-        strategy = training.make_strategy("mirrored")
-        assert strategy.num_replicas_in_sync == 2, strategy.num_replicas_in_sync
-        history = training.train(
-            tiny_model_config(), TrainConfig(batch_size=4, epochs=1, steps_per_epoch=2, seed=1),
-            {synthetic_data!r}, {str(tmp_path / "run")!r}, strategy_name="mirrored", verbose=0)
-        print("LOSS", history[-1]["loss"])
-    """)
-    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                          cwd=REPO, timeout=600)
-    assert done.returncode == 0, done.stderr[-3000:]
-    loss = float(done.stdout.split("LOSS")[-1])
-    assert np.isfinite(loss)
+    # Logical devices must be set before TensorFlow starts, hence a new process.
+    fields = dict(batch_size=4, epochs=1, steps_per_epoch=2, seed=1)
+    [history] = train_process.train_in_processes(
+        tmp_path, [{}], 2, fields, synthetic_data, str(tmp_path / "run"),
+        strategy_name="mirrored")
+    assert np.isfinite(history[-1]["loss"])
     assert os.path.exists(tmp_path / "run" / "checkpoints" / "epoch-001.keras")
+
+
+def _free_ports(count):
+    sockets = [socket.socket() for _ in range(count)]
+    for s in sockets:
+        s.bind(("127.0.0.1", 0))
+    ports = [s.getsockname()[1] for s in sockets]
+    for s in sockets:
+        s.close()
+    return ports
+
+
+def test_two_workers_resume_a_run_as_one_process_continues_it(synthetic_data, graph_run,
+                                                              tmp_path):
+    """strategy_name="multi_worker": two workers on 127.0.0.1 resume the run and train it as
+    one process does on the same global batches (one of 4, 2 per worker, so one of them has
+    no 3D-labelled example); the chief alone writes the run folder."""
+    single, expected = graph_run
+    run = _killed_before_last_checkpoint(single, tmp_path / "workers")
+    workers = [f"127.0.0.1:{port}" for port in _free_ports(2)]
+    environs = []
+    for index in range(2):
+        environs.append(dict(TMPDIR=str(tmp_path / f"tmp{index}"), CUDA_VISIBLE_DEVICES="",
+                             TF_CONFIG=json.dumps({"cluster": {"worker": workers},
+                                                   "task": {"type": "worker", "index": index}})))
+        os.makedirs(environs[-1]["TMPDIR"])
+    fields = dataclasses.asdict(_train_config())
+    chief, other = train_process.train_in_processes(tmp_path, environs, 0, fields,
+                                                    synthetic_data, run, resume=True,
+                                                    strategy_name="multi_worker")
+
+    history = Run(run).read_history()
+    assert [row["epoch"] for row in history] == [0, 1]
+    for row, row_expected in zip(history, expected):
+        assert row.keys() == row_expected.keys()
+        for key in row:
+            assert row[key] == pytest.approx(row_expected[key], rel=1e-5), key
+    assert chief == other == history  # every worker logs the global batch's values
+    # The chief rewrote the run folder; nothing of the other worker's is in it, and its
+    # temporary folder is gone.
+    assert json.loads(open(os.path.join(run, "config.json")).read())["strategy"] == \
+        "multi_worker"
+    assert sorted(os.listdir(run)) == sorted(os.listdir(single))
+    assert sorted(os.listdir(os.path.join(run, "checkpoints"))) == ["epoch-001.keras",
+                                                                    "epoch-002.keras"]
+    assert not [name for name in os.listdir(tmp_path / "tmp1") if "hum3dil-worker" in name]
+
+    got = _weights(os.path.join(run, "checkpoints", "epoch-002.keras"))
+    want = _weights(os.path.join(single, "checkpoints", "epoch-002.keras"))
+    for a, b in zip(got, want):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("tf_config, flags, message", [
+    (None, ["--data", ".", "--out", "run"], "multi_worker reads its cluster from TF_CONFIG"),
+    ('{"cluster": {}}', ["--out", "run"], "multi_worker needs --data and --out"),
+    ('{"cluster": {}}', ["--data", "."], "multi_worker needs --data and --out"),
+])
+def test_multi_worker_flags_need_tf_config_data_and_out(tf_config, flags, message, monkeypatch,
+                                                        capsys):
+    monkeypatch.delenv("TF_CONFIG", raising=False)
+    if tf_config:
+        monkeypatch.setenv("TF_CONFIG", tf_config)
+    with pytest.raises(SystemExit) as done:
+        train_cli.parse_args(train_cli.make_parser(), ["--strategy", "multi_worker", *flags])
+    assert done.value.code == 2
+    assert f"argument --strategy: {message}" in capsys.readouterr().err
 
 
 def test_cost_estimate_is_the_median_step_not_the_traces(monkeypatch, capsys):

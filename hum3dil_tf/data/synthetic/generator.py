@@ -376,13 +376,23 @@ def plan(num_examples, seed, config):
                        dict(zip(labels.LABEL_KINDS, config.eval_mix)))
 
 
-def generate_dataset(out_dir, num_examples, seed, workers=2, config=None, progress=True):
+# Fewer examples than this are made in the calling process when no number of workers is
+# given: starting the pool (a fork server importing TensorFlow) costs what about 100 examples
+# cost in one process (40 examples: 6.1 s in one, 21.5 s with 2 workers; 2-core AMD EPYC,
+# 2026-12-17).
+POOL_MIN_EXAMPLES = 200
+
+
+def generate_dataset(out_dir, num_examples, seed, workers=None, config=None, progress=True):
     """Writes out_dir/{train,val,test}/*.tfrecord and out_dir/dataset.json; returns the info
-    written to dataset.json. Deterministic for a seed whatever the number of workers.
+    written to dataset.json. Deterministic for a seed whatever the number of workers
+    (None: 2, or 1 for fewer than POOL_MIN_EXAMPLES examples).
 
     With workers > 1 the workers import the calling script's main module, as multiprocessing
     does: call this from under `if __name__ == "__main__":` in a script."""
     config = config or SyntheticConfig()
+    if workers is None:
+        workers = 2 if num_examples >= POOL_MIN_EXAMPLES else 1
     specs = plan(num_examples, seed, config)
     counts = labels.counts(specs)
     writers = _ShardWriters(out_dir, counts, config.examples_per_shard)

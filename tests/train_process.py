@@ -1,0 +1,76 @@
+"""Training in a new process forked from a fork server that has imported TensorFlow and the
+package once (a fresh interpreter per process spent most of a test's time importing them):
+for the tests of what must run before TensorFlow starts (logical devices, a cluster) and of
+processes killed mid-run (tests/fault_killer.py)."""
+
+import json
+import multiprocessing
+import os
+import tempfile
+
+import pytest
+
+PRELOAD = ["hum3dil_tf.training", "conftest", "train_process", "fault_killer"]
+
+
+def start(target, *args):
+    """A started process running target(*args), forked from the fork server."""
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(PRELOAD)  # when this process starts the server
+    process = context.Process(target=target, args=args)
+    process.start()
+    return process
+
+
+def wait(processes, timeout_s, what):
+    """Waits for every process; fails the test naming `what` when one is still running after
+    timeout_s seconds (it is killed) or exits with a status other than 0."""
+    for process in processes:
+        process.join(timeout=timeout_s)
+    for process in processes:
+        if process.exitcode is None:
+            for other in processes:
+                other.kill()
+            pytest.fail(f"{what} ran over {timeout_s} s")
+
+
+def train(log_path, result_path, environ, logical_cpus, train_fields, data, run,
+          resume=False, strategy_name="default"):
+    """Trains (or resumes) run with the tiny model config in this process and writes the
+    history rows to result_path as JSON; stdout and stderr go to log_path. environ: variables
+    to set first (TF_CONFIG, TMPDIR); logical_cpus > 0: the CPU split into that many logical
+    devices (before TensorFlow starts)."""
+    log = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
+    os.dup2(log, 1)
+    os.dup2(log, 2)
+    os.environ.update(environ)
+    tempfile.tempdir = None  # gettempdir() reads TMPDIR again
+    import tensorflow as tf
+
+    from conftest import tiny_model_config
+    from hum3dil_tf import training
+    from hum3dil_tf.config import TrainConfig
+
+    if logical_cpus:
+        cpu = tf.config.list_physical_devices("CPU")[0]
+        tf.config.set_logical_device_configuration(
+            cpu, [tf.config.LogicalDeviceConfiguration()] * logical_cpus)
+    history = training.train(tiny_model_config(), TrainConfig(**train_fields), data, run,
+                             resume=resume, strategy_name=strategy_name, verbose=0)
+    with open(result_path, "w") as result:
+        json.dump(history, result)
+
+
+def train_in_processes(tmp_path, environs, logical_cpus, train_fields, data, run,
+                       resume=False, strategy_name="default", timeout_s=900):
+    """Runs `train` in one new process per environ at once; returns each one's history
+    rows. A process that fails fails the test with the end of its log."""
+    paths = [(tmp_path / f"train-{index}.log", tmp_path / f"train-{index}.json")
+             for index in range(len(environs))]
+    processes = [start(train, str(log), str(result), environ, logical_cpus, train_fields,
+                       data, run, resume, strategy_name)
+                 for (log, result), environ in zip(paths, environs)]
+    wait(processes, timeout_s, f"training with strategy {strategy_name}")
+    for process, (log, _) in zip(processes, paths):
+        assert process.exitcode == 0, log.read_text()[-3000:]
+    return [json.loads(result.read_text()) for _, result in paths]
