@@ -227,10 +227,11 @@ def test_train_step_fits_one_batch_from_the_mean_pose(synthetic_data):
 def test_mirrored_strategy_on_two_logical_cpus(synthetic_data, tmp_path):
     # Logical devices must be set before TensorFlow starts, hence a new process.
     fields = dict(batch_size=4, epochs=1, steps_per_epoch=2, seed=1)
-    [history] = train_process.train_in_processes(
+    [result] = train_process.train_in_processes(
         tmp_path, [{}], 2, fields, synthetic_data, str(tmp_path / "run"),
         strategy_name="mirrored")
-    assert np.isfinite(history[-1]["loss"])
+    assert result["replicas"] == 2
+    assert np.isfinite(result["history"][-1]["loss"])
     assert os.path.exists(tmp_path / "run" / "checkpoints" / "epoch-001.keras")
 
 
@@ -259,9 +260,9 @@ def test_two_workers_resume_a_run_as_one_process_continues_it(synthetic_data, gr
                                                    "task": {"type": "worker", "index": index}})))
         os.makedirs(environs[-1]["TMPDIR"])
     fields = dataclasses.asdict(_train_config())
-    chief, other = train_process.train_in_processes(tmp_path, environs, 0, fields,
-                                                    synthetic_data, run, resume=True,
-                                                    strategy_name="multi_worker")
+    chief, other = (result["history"] for result in train_process.train_in_processes(
+        tmp_path, environs, 0, fields, synthetic_data, run, resume=True,
+        strategy_name="multi_worker"))
 
     history = Run(run).read_history()
     assert [row["epoch"] for row in history] == [0, 1]

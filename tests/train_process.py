@@ -36,10 +36,11 @@ def wait(processes, timeout_s, what):
 
 def train(log_path, result_path, environ, logical_cpus, train_fields, data, run,
           resume=False, strategy_name="default"):
-    """Trains (or resumes) run with the tiny model config in this process and writes the
-    history rows to result_path as JSON; stdout and stderr go to log_path. environ: variables
-    to set first (TF_CONFIG, TMPDIR); logical_cpus > 0: the CPU split into that many logical
-    devices (before TensorFlow starts)."""
+    """Trains (or resumes) run with the tiny model config in this process and writes to
+    result_path as JSON {"history": its rows, "replicas": the replicas of a MirroredStrategy
+    here (for strategy_name "mirrored", else null)}; stdout and stderr go to log_path.
+    environ: variables to set first (TF_CONFIG, TMPDIR); logical_cpus > 0: the CPU split into
+    that many logical devices (before TensorFlow starts)."""
     log = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
     os.dup2(log, 1)
     os.dup2(log, 2)
@@ -55,16 +56,19 @@ def train(log_path, result_path, environ, logical_cpus, train_fields, data, run,
         cpu = tf.config.list_physical_devices("CPU")[0]
         tf.config.set_logical_device_configuration(
             cpu, [tf.config.LogicalDeviceConfiguration()] * logical_cpus)
+    replicas = None
+    if strategy_name == "mirrored":  # the strategy that train makes of the same devices
+        replicas = training.make_strategy(strategy_name).num_replicas_in_sync
     history = training.train(tiny_model_config(), TrainConfig(**train_fields), data, run,
                              resume=resume, strategy_name=strategy_name, verbose=0)
     with open(result_path, "w") as result:
-        json.dump(history, result)
+        json.dump({"history": history, "replicas": replicas}, result)
 
 
 def train_in_processes(tmp_path, environs, logical_cpus, train_fields, data, run,
                        resume=False, strategy_name="default", timeout_s=900):
-    """Runs `train` in one new process per environ at once; returns each one's history
-    rows. A process that fails fails the test with the end of its log."""
+    """Runs `train` in one new process per environ at once; returns each one's result
+    ({"history", "replicas"}). A process that fails fails the test with the end of its log."""
     paths = [(tmp_path / f"train-{index}.log", tmp_path / f"train-{index}.json")
              for index in range(len(environs))]
     processes = [start(train, str(log), str(result), environ, logical_cpus, train_fields,
