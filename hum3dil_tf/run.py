@@ -33,6 +33,8 @@ MONITOR = "val_mpjpe_3d_cm"  # best.keras has the lowest value of this history c
 # with a cosine schedule, which spans the run's epochs: its checkpoints' optimizer would
 # train the epochs added at a rate of 0).
 RESUMABLE_FIELDS = ("epochs",)
+# TrainConfig fields added after runs were written, with the value those runs trained with.
+ADDED_TRAIN_FIELDS = {"lr_schedule": "exponential", "warmup_steps": 0}
 _EPOCH_FILE = re.compile(r"epoch-(\d+)\.keras")
 _TEMPORARY = re.compile(r"\..+\.tmp-\d+(\.\w+)?")
 
@@ -170,7 +172,8 @@ class Run:
             names = list(stored[section]) + [n for n in config[section]
                                              if n not in stored[section]]
             for name in names:
-                old = stored[section].get(name, "absent")
+                added = ADDED_TRAIN_FIELDS if section == "train" else {}
+                old = stored[section].get(name, added.get(name, "absent"))
                 new = config[section].get(name, "absent")
                 resumable = (section == "train" and name in RESUMABLE_FIELDS
                              and stored["train"].get("lr_schedule") != "cosine")

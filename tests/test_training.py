@@ -110,6 +110,18 @@ def test_resume_needs_a_run_and_the_same_settings(synthetic_data, tmp_path, eage
         training.train(tiny_model_config(), _train_config(), synthetic_data, run, verbose=0)
 
 
+def test_a_run_written_before_the_schedule_fields_resumes_with_their_defaults(tmp_path):
+    run = Run(str(tmp_path / "run"))
+    config = Run.config(tiny_model_config(), _train_config(), "data", "default")
+    older = dict(config, train={name: value for name, value in config["train"].items()
+                                if name not in ("lr_schedule", "warmup_steps")})
+    run.write_config(older)
+    run.check_resume(config)
+    with pytest.raises(RunError, match=r"train.warmup_steps 5 \(the run's: 0\)"):
+        run.check_resume(Run.config(tiny_model_config(), _train_config(warmup_steps=5), "data",
+                                    "default"))
+
+
 def test_more_epochs_continue_a_run_but_one_whose_cosine_schedule_has_ended(tmp_path):
     for schedule in ("exponential", "cosine"):
         run = Run(str(tmp_path / schedule))
