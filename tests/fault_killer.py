@@ -6,6 +6,8 @@ import os
 import resource
 import signal
 
+import train_process
+
 
 def train_until_killed(target, when, data, run, resume, limit_bytes, train_fields, log_path):
     """Trains (or resumes) run in this process with the tiny config, and kills the process
@@ -13,9 +15,7 @@ def train_until_killed(target, when, data, run, resume, limit_bytes, train_field
     (when "before", the temporary truncated to half, as by a kill mid-write) or just after
     it. limit_bytes > 0: a file size limit (as `ulimit -f`). Steps run eagerly; stdout and
     stderr go to log_path."""
-    log = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
-    os.dup2(log, 1)
-    os.dup2(log, 2)
+    train_process.log_to(log_path)
     if limit_bytes:
         resource.setrlimit(resource.RLIMIT_FSIZE, (limit_bytes,) * 2)
     replace = os.replace

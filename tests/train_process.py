@@ -23,15 +23,22 @@ def start(target, *args):
 
 
 def wait(processes, timeout_s, what):
-    """Waits for every process; fails the test naming `what` when one is still running after
-    timeout_s seconds (it is killed) or exits with a status other than 0."""
+    """Waits for every process (timeout_s each); when one is still running then, kills them
+    all and fails the test naming `what`. The exit codes are the caller's to check."""
     for process in processes:
         process.join(timeout=timeout_s)
-    for process in processes:
-        if process.exitcode is None:
-            for other in processes:
-                other.kill()
-            pytest.fail(f"{what} ran over {timeout_s} s")
+    if any(process.exitcode is None for process in processes):
+        for process in processes:
+            process.kill()
+            process.join()
+        pytest.fail(f"{what} ran over {timeout_s} s")
+
+
+def log_to(log_path):
+    """This process's stdout and stderr (file descriptors 1 and 2) go to log_path."""
+    log = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
+    os.dup2(log, 1)
+    os.dup2(log, 2)
 
 
 def train(log_path, result_path, environ, logical_cpus, train_fields, data, run,
@@ -41,9 +48,7 @@ def train(log_path, result_path, environ, logical_cpus, train_fields, data, run,
     here (for strategy_name "mirrored", else null)}; stdout and stderr go to log_path.
     environ: variables to set first (TF_CONFIG, TMPDIR); logical_cpus > 0: the CPU split into
     that many logical devices (before TensorFlow starts)."""
-    log = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
-    os.dup2(log, 1)
-    os.dup2(log, 2)
+    log_to(log_path)
     os.environ.update(environ)
     tempfile.tempdir = None  # gettempdir() reads TMPDIR again
     import tensorflow as tf
