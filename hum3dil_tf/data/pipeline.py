@@ -59,6 +59,7 @@ many times), and an evaluation pass counts into a `BadRecords` only when given o
 
 import collections
 import dataclasses
+import functools
 import logging
 import os
 import math
@@ -395,16 +396,8 @@ def _training_stream(files, has_3d, size, config, augment, seed, shuffle_buffer,
     # repeat() ends only when the stream is empty; then the next element raises.
     records = records.repeat().concatenate(_raising(missing))
     seeds = tf.data.Dataset.random(seed=seed).batch(2)
-
-    def decode(serialized, example_seed):
-        sample_seed, augment_seed = tf.unstack(
-            tf.random.experimental.stateless_split(example_seed, 2))
-        example = decode_example(serialized, config.crop_height_px, config.crop_width_px)
-        if augment:
-            example = augment_example(example, augment_seed)
-        x, y, _ = to_model_inputs(example, config.max_points, sample_seed)
-        return x, y
-
+    decode = _training_decoder(config.crop_height_px, config.crop_width_px, config.max_points,
+                               augment)
     examples = tf.data.Dataset.zip((records, seeds)).map(
         decode, num_parallel_calls=tf.data.AUTOTUNE)
     return examples.batch(size, drop_remainder=True)
@@ -412,15 +405,42 @@ def _training_stream(files, has_3d, size, config, augment, seed, shuffle_buffer,
 
 def _evaluation_batches(files, config, batch_size, seed, bad_records):
     records = _checked_records(files, shuffle_files=False, seed=None, reporter=bad_records)
-
-    def decode(serialized, is_3d):
-        example = decode_example(serialized, config.crop_height_px, config.crop_width_px)
-        id_seed = tf.strings.to_hash_bucket_fast(example["id"], 2**62)
-        sample_seed = tf.stack([tf.constant(seed or 0, tf.int64), id_seed])
-        return to_model_inputs(example, config.max_points, sample_seed)
-
-    examples = records.map(decode, num_parallel_calls=tf.data.AUTOTUNE)
+    decode = _evaluation_decoder(config.crop_height_px, config.crop_width_px, config.max_points,
+                                 seed or 0)
+    examples = records.map(lambda serialized, is_3d: decode(serialized),
+                           num_parallel_calls=tf.data.AUTOTUNE)
     return examples.batch(batch_size).prefetch(tf.data.AUTOTUNE)
+
+
+# tf.data traces a map function anew for every dataset it builds (1-2 s each for the decoding
+# below, on every training run and evaluation pass); a tf.function is traced once per process
+# and setting, and the datasets built later call its graph.
+@functools.lru_cache(maxsize=None)
+def _training_decoder(crop_height_px, crop_width_px, max_points, augment):
+    """A tf.function (serialized, example_seed [2] int64) -> (x, y) of a training example."""
+    @tf.function
+    def decode(serialized, example_seed):
+        sample_seed, augment_seed = tf.unstack(
+            tf.random.experimental.stateless_split(example_seed, 2))
+        example = decode_example(serialized, crop_height_px, crop_width_px)
+        if augment:
+            example = augment_example(example, augment_seed)
+        x, y, _ = to_model_inputs(example, max_points, sample_seed)
+        return x, y
+    return decode
+
+
+@functools.lru_cache(maxsize=None)
+def _evaluation_decoder(crop_height_px, crop_width_px, max_points, seed):
+    """A tf.function serialized -> (x, y, metadata) of an evaluation example, whose point
+    sample depends only on seed and the example's id."""
+    @tf.function
+    def decode(serialized):
+        example = decode_example(serialized, crop_height_px, crop_width_px)
+        id_seed = tf.strings.to_hash_bucket_fast(example["id"], 2**62)
+        sample_seed = tf.stack([tf.constant(seed, tf.int64), id_seed])
+        return to_model_inputs(example, max_points, sample_seed)
+    return decode
 
 
 def _raising(message):
@@ -473,16 +493,23 @@ def _record_checker(reporter):
     """(path, index, serialized) -> (serialized, ok, has_3d); a bad record is counted and
     logged by reporter (a BadRecords) unless it is None."""
     def check(path, index, serialized):
-        parsed = tf.data.Dataset.from_tensors(serialized).map(_inspect).ignore_errors(
-            log_warning=False)
-        ok, has_3d = parsed.concatenate(
-            tf.data.Dataset.from_tensors((False, False))).take(1).get_single_element()
+        ok, has_3d = _parses(serialized)
         if reporter is not None:
             ok = tf.cond(ok, lambda: ok, lambda: tf.reshape(tf.py_function(
                 lambda *args: _report(reporter, *args), [path, index, serialized], tf.bool),
                 []))
         return serialized, ok, has_3d
     return check
+
+
+@tf.function  # traced once per process (see _training_decoder)
+def _parses(serialized):
+    """(ok, has_3d) of one serialized record; ok is False, not an error, where _inspect
+    raises."""
+    parsed = tf.data.Dataset.from_tensors(serialized).map(_inspect).ignore_errors(
+        log_warning=False)
+    return parsed.concatenate(
+        tf.data.Dataset.from_tensors((False, False))).take(1).get_single_element()
 
 
 def _inspect(serialized):
