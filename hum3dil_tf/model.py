@@ -203,24 +203,27 @@ class HUM3DIL(keras.Model):
     def compile(self, optimizer="rmsprop", loss=None, **kwargs):
         """Keras' compile; loss: the losses.HUM3DILLoss that compute_loss applies, saved with
         the optimizer in the model's compile config. It takes the whole output and label dicts,
-        so it is not handed to Keras' per-output loss (which fit would build from a batch)."""
+        so it is not handed to Keras' per-output loss (which fit would build from a batch).
+        A built model's optimizer is built here too: left to the first step, its variables
+        would make TensorFlow trace that step twice, and a checkpoint's optimizer state needs
+        them to load into."""
         if not isinstance(loss, losses.HUM3DILLoss):
             raise ValueError(f"loss: expected a hum3dil_tf.losses.HUM3DILLoss, got {loss!r}")
         super().compile(optimizer=optimizer, **kwargs)
         self.loss = loss
         self._compile_config.config["loss"] = loss
+        if self.built:
+            self.optimizer.build(self.trainable_variables)
 
     def compile_from_config(self, config):
         """compile from get_compile_config() (a checkpoint's optimizer and loss)."""
         self.compile(**keras.saving.deserialize_keras_object(config))
-        if self.built:
-            self.optimizer.build(self.trainable_variables)  # for the saved optimizer state
 
     def _maybe_symbolic_build(self, iterator=None, data_batch=None):
         """Keras' build from a batch, skipped when the model and its optimizer are built:
         under a tf.distribute strategy Keras takes that batch from the training iterator,
         which fit then does not train on (keras-team/keras#20329). build_model builds the
-        model and training.train its optimizer."""
+        model and compile its optimizer."""
         if not (self.built and (self.optimizer is None or self.optimizer.built)):
             super()._maybe_symbolic_build(iterator=iterator, data_batch=data_batch)
 

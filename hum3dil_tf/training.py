@@ -225,8 +225,6 @@ def train(model_config, train_config, data_dir, run_dir, resume=False, strategy_
             model.set_pose_prior(statistics.mean_pose_box_m(data_dir, "train"))
             model.compile(optimizer=make_optimizer(train_config, steps),
                           loss=losses.HUM3DILLoss(train_config.lambda_2d))
-            # Built here, not by fit from a batch (HUM3DIL._maybe_symbolic_build).
-            model.optimizer.build(model.trainable_variables)
     history = [row for row in run.read_history() if row["epoch"] < start_epoch]
     if chief:
         run.remove_temporaries()

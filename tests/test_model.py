@@ -181,6 +181,9 @@ def test_keras_save_load_round_trip(tmp_path):
     model.save(path)
     loaded = keras.models.load_model(path)
     assert loaded.config == TINY and loaded.loss.lambda_2d == 0.5
+    # compile built the optimizer of the built model (not its first step), so its state is
+    # saved and loads whole.
+    assert len(loaded.optimizer.variables) == len(model.optimizer.variables) > 2
     expected, got = model(inputs), loaded(inputs)
     for key in expected:
         np.testing.assert_array_equal(got[key].numpy(), expected[key].numpy())

@@ -4,7 +4,6 @@ import collections
 import dataclasses
 import json
 import pathlib
-import re
 
 import numpy as np
 import pytest
@@ -334,19 +333,12 @@ def _split_bytes(root, split):
 
 
 def test_a_failing_example_ends_the_generation_with_its_cause(tmp_path):
-    result = _run_python(f"""
-import tensorflow as tf
-tf.constant(1.0) + 1
-from hum3dil_tf.data.synthetic import generator
-if __name__ == "__main__":
     config = generator.SyntheticConfig()
     object.__setattr__(config, "box_margin_m", "wide")  # not a number: every example fails
-    generator.generate_dataset({str(tmp_path / "data")!r}, 6, 5, workers=2, config=config,
-                               progress=False)
-""")
-    assert result.returncode == 1
-    assert re.search(r"GenerationError: synthetic example 0 \(train, seed 5\) failed: "
-                     r"\w*TypeError", result.stderr), result.stderr[-2000:]
+    with pytest.raises(generator.GenerationError,
+                       match=r"synthetic example 0 \(train, seed 5\) failed: \w*TypeError"):
+        generator.generate_dataset(str(tmp_path / "data"), 6, 5, workers=2, config=config,
+                                   progress=False)
     assert not (tmp_path / "data" / "dataset.json").exists()
 
 
