@@ -13,35 +13,13 @@ from hum3dil_tf.data import schema
 from hum3dil_tf.data.synthetic.generator import GenerationError
 from hum3dil_tf.run import RunError
 
-# TrainConfig field -> (its flag, help); type and default are the field's (cli.add_config_flags).
-TRAIN_FLAGS = {
-    "lambda_2d": ("--lambda", "weight of the 2D reprojection loss (px) against L3D (m), >= 0"),
-    "batch_size": ("--batch-size", None),
-    "frac_3d": ("--frac-3d", "fraction of each batch with 3D labels (exact)"),
-    "point_buckets": ("--point-buckets", "pad each batch to the smallest of this many point "
-                                         "counts that holds it, batches grouped by point "
-                                         "count (0: pad to the preset's max_points)"),
-    "epochs": ("--epochs", None),
-    "steps_per_epoch": ("--steps-per-epoch", "0: one pass over the train split"),
-    "learning_rate": ("--lr", None),
-    "lr_decay_rate": ("--lr-decay", "learning-rate factor applied once per epoch, in (0, 1] "
-                                    "(--lr-schedule exponential)"),
-    "lr_schedule": ("--lr-schedule", "exponential (the paper's: --lr-decay once per epoch) or "
-                                     "cosine (to 0 over the run)"),
-    "warmup_steps": ("--warmup-steps", "the learning rate ramps up linearly over these first "
-                                       "steps (0: none)"),
-    "seed": ("--seed", "seed of the data order, the initial weights and the Fourier features"),
-    "augment": ("--augment", "flip / point jitter / colour jitter (not in the paper)"),
-    "precision": ("--precision", "Keras dtype policy: float32, or mixed_bfloat16 (bfloat16 "
-                                 "U-Net and backbone; geometry, losses and outputs float32)"),
-}
 USER_ERRORS = (FileNotFoundError, FileExistsError, schema.DatasetError, RunError,
                GenerationError)
 
 
 def make_parser():
     parser = argparse.ArgumentParser(prog="train.py", description=__doc__)
-    cli.add_config_flags(parser, configs.TrainConfig, TRAIN_FLAGS)
+    cli.add_config_flags(parser, configs.TrainConfig, cli.TRAIN_FLAGS)
     parser.add_argument("--preset", choices=sorted(configs.PRESETS), default="paper")
     parser.add_argument("--data", type=cli.existing_folder,
                         help=f"dataset folder (default: {training.DEFAULT_DATA_DIR}, "
@@ -72,7 +50,7 @@ def parse_args(parser, argv=None):
         if not (args.data and args.out):
             parser.error("argument --strategy: multi_worker needs --data and --out, folders "
                          "that every worker reads (docs/multi_worker.md)")
-    train_config = cli.config_from_flags(parser, configs.TrainConfig, args, TRAIN_FLAGS)
+    train_config = cli.config_from_flags(parser, configs.TrainConfig, args, cli.TRAIN_FLAGS)
     model_config = configs.get_preset(args.preset).seeded_from(train_config)
     if train_config.point_buckets > model_config.max_points:
         parser.error(f"argument --point-buckets: expected at most the {args.preset} preset's "

@@ -9,6 +9,31 @@ import dataclasses
 import os
 import sys
 
+# TrainConfig field -> (its flag, help): the one spelling of the training flags of every CLI
+# (train.py takes them all, the experiments some); type and default are the field's
+# (add_config_flags).
+TRAIN_FLAGS = {
+    "lambda_2d": ("--lambda", "weight of the 2D reprojection loss (px) against L3D (m), >= 0"),
+    "batch_size": ("--batch-size", None),
+    "frac_3d": ("--frac-3d", "fraction of each batch with 3D labels (exact)"),
+    "point_buckets": ("--point-buckets", "pad each batch to the smallest of this many point "
+                                         "counts that holds it, batches grouped by point "
+                                         "count (0: pad to the preset's max_points)"),
+    "epochs": ("--epochs", None),
+    "steps_per_epoch": ("--steps-per-epoch", "0: one pass over the train split"),
+    "learning_rate": ("--lr", None),
+    "lr_decay_rate": ("--lr-decay", "learning-rate factor applied once per epoch, in (0, 1] "
+                                    "(--lr-schedule exponential)"),
+    "lr_schedule": ("--lr-schedule", "exponential (the paper's: --lr-decay once per epoch) or "
+                                     "cosine (to 0 over the run)"),
+    "warmup_steps": ("--warmup-steps", "the learning rate ramps up linearly over these first "
+                                       "steps (0: none)"),
+    "seed": ("--seed", "seed of the data order, the initial weights and the Fourier features"),
+    "augment": ("--augment", "flip / point jitter / colour jitter (not in the paper)"),
+    "precision": ("--precision", "Keras dtype policy: float32, or mixed_bfloat16 (bfloat16 "
+                                 "U-Net and backbone; geometry, losses and outputs float32)"),
+}
+
 
 def positive_int(text):
     """An integer >= 1."""
@@ -69,6 +94,12 @@ def add_config_flags(parser, config_class, flags):
             else:
                 parser.add_argument(flag, dest=field.name, type=field.type,
                                     default=field.default, help=help)
+
+
+def train_flags(*fields, **helps):
+    """The entries of TRAIN_FLAGS for fields, each help replaced where helps names its field."""
+    return {field: (TRAIN_FLAGS[field][0], helps.get(field, TRAIN_FLAGS[field][1]))
+            for field in fields}
 
 
 def config_from_flags(parser, config_class, args, flags):

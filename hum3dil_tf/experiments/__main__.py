@@ -24,23 +24,13 @@ from hum3dil_tf.experiments import ablations, experiment, sweep
 DEFAULT_OUT = os.path.join("docs", "experiments")
 DEFAULT_RUNS = os.path.join(training.DEFAULT_RUNS_DIR, "experiments")
 DEFAULT_STEPS = 500
-# TrainConfig field -> (its flag, help), as train.py (cli.add_config_flags).
-COMMON_FLAGS = {
-    "epochs": ("--epochs", "the steps are split into this many epochs (a val pass and a "
-                           "checkpoint after each, the learning rate decayed once per epoch; "
-                           "default 1)"),
-    "batch_size": ("--batch-size", None),
-    "learning_rate": ("--lr", None),
-    "lr_decay_rate": ("--lr-decay", None),
-    "lr_schedule": ("--lr-schedule", "exponential (--lr-decay once per epoch) or cosine"),
-    "warmup_steps": ("--warmup-steps", None),
-    "seed": ("--seed", None),
-    "augment": ("--augment", "flip / point jitter / colour jitter (not in the paper)"),
-}
-ABLATION_FLAGS = {
-    "lambda_2d": ("--lambda", "λ of every variant but λ = 0"),
-    "frac_3d": ("--frac-3d", None),
-}
+# The training flags the experiments take (cli.TRAIN_FLAGS); the others keep their defaults.
+COMMON_FLAGS = cli.train_flags(
+    "epochs", "batch_size", "learning_rate", "lr_decay_rate", "lr_schedule", "warmup_steps",
+    "seed", "augment",
+    epochs="the steps are split into this many epochs (a val pass and a checkpoint after "
+           "each, the learning rate decayed once per epoch; default 1)")
+ABLATION_FLAGS = cli.train_flags("lambda_2d", "frac_3d", lambda_2d="λ of every variant but λ = 0")
 
 
 def _names(text):
