@@ -172,6 +172,7 @@ def test_set_overrides_model_config_fields_of_every_variant(recorded, synthetic_
     (["ablations", "--set", "fourier_sigmaa=1"], "FIELD one of"),
     (["ablations", "--set", "fourier_sigma=x"], "fourier_sigma: expected a float"),
     (["ablations", "--set", "use_rgb=yes"], "use_rgb: expected true or false"),
+    (["ablations", "--set", "seed=3"], "set it with --seed"),
 ])
 def test_bad_arguments_name_the_flag(argv, message, capsys):
     with pytest.raises(SystemExit):

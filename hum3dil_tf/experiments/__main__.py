@@ -57,9 +57,13 @@ def _non_negative(text):
 
 
 def _override(text):
-    """FIELD=VALUE of a ModelConfig field -> (field, value of the field's type)."""
+    """FIELD=VALUE of a ModelConfig field -> (field, value of the field's type).
+
+    Not seed: a run's Fourier features follow its --seed (ModelConfig.seeded_from)."""
     field, _, value = text.partition("=")
-    fields = {f.name: f for f in dataclasses.fields(configs.ModelConfig)}
+    if field == "seed":
+        raise argparse.ArgumentTypeError("seed: the model's seed is the run's, set it with --seed")
+    fields = {f.name: f for f in dataclasses.fields(configs.ModelConfig) if f.name != "seed"}
     if field not in fields or not value:
         raise argparse.ArgumentTypeError(
             f"expected FIELD=VALUE with FIELD one of {', '.join(fields)}, got {text!r}")
