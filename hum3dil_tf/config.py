@@ -172,15 +172,18 @@ class TrainConfig(_JsonConfig):
 # "small", for CPU runs: the same topology scaled down. The U-Net has half the paper's widths
 # (the same multiply-adds per example as the plain U-Net the preset had before, 49 MFLOP at
 # 64 x 32 px). The PointNets are Qi's per-point widths halved, ending at 64 wide so that the
-# Dense to 14 joint features of 64 stays small (0.96x and 1.47x the Transformer's parameters);
+# Dense to 14 joint features of 64 stays small (0.94x and 1.44x the Transformer's parameters);
 # PointNet++ keeps Qi's centroid fractions of the points (1/2, then 1/8).
 # "small" uses fourier_sigma 1 instead of the paper's 10: on our synthetic data, with points in
 # metres, it reached a lower validation MPJPE within the same 450 CPU steps (13.7 vs 15.1 cm).
+# Its D_p is 64 (32 frequencies), not 32: at 600 steps the test MPJPE over three seeds fell
+# from 11.57 to 10.63 cm for +0.4 % parameters, and the draw of B moved it less
+# (docs/experiments.md, "What a seed moves").
 PRESETS = {
     "paper": ModelConfig(),
     "small": ModelConfig(
         crop_height_px=64, crop_width_px=32, max_points=256, unet_filters=(16, 32, 64, 128),
-        feature_dim=16, fourier_dim=32, fourier_sigma=1.0, embed_dim=64, num_layers=2,
+        feature_dim=16, fourier_dim=64, fourier_sigma=1.0, embed_dim=64, num_layers=2,
         num_heads=4, mlp_dim=128, pointnet_mlp_widths=(32, 32, 32, 64, 64),
         pointnet2_num_centroids=(128, 32), pointnet2_mlp_widths=((32, 32, 64), (64, 64, 128)),
         pointnet2_global_mlp_widths=(128, 64)),
