@@ -177,8 +177,7 @@ class TrainConfig(_JsonConfig):
 # "small" uses fourier_sigma 1 instead of the paper's 10: on our synthetic data, with points in
 # metres, it reached a lower validation MPJPE within the same 450 CPU steps (13.7 vs 15.1 cm).
 # Its D_p is 64 (32 frequencies), not 32: at 600 steps the test MPJPE over three seeds fell
-# from 11.57 to 10.63 cm for +0.4 % parameters, and the draw of B moved it less
-# (docs/experiments.md, "What a seed moves").
+# from 11.57 to 10.63 cm for +0.4 % parameters (docs/experiments.md, "What a seed moves").
 PRESETS = {
     "paper": ModelConfig(),
     "small": ModelConfig(
