@@ -160,7 +160,8 @@ def describe_devices():
         names = [tf.config.experimental.get_device_details(gpu).get("device_name", gpu.name)
                  for gpu in gpus]
         return f"training on {len(gpus)} GPU(s): {', '.join(names)}"
-    return f"training on the CPU ({os.cpu_count()} cores; no GPU visible to TensorFlow)"
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return f"training on the CPU ({cores} cores; no GPU visible to TensorFlow)"
 
 
 def check_data(data_dir, train_config, strict=False):

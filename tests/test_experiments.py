@@ -48,6 +48,25 @@ def test_run_experiment_trains_the_budget_evaluates_and_reads_back(synthetic_dat
                                   synthetic_data, run)
 
 
+@pytest.mark.skipif(experiment.max_jobs() < 2, reason="needs 2 CPUs and Linux to pin to")
+def test_experiments_side_by_side_train_on_one_cpu_each_in_order(synthetic_data, tmp_path):
+    model_config = tiny_model_config()
+    train_config = configs.TrainConfig(batch_size=4, epochs=1, steps_per_epoch=2,
+                                       learning_rate=1e-3)
+    runs = [(model_config, dataclasses.replace(train_config, seed=seed), str(tmp_path / name))
+            for seed, name in ((3, "a"), (4, "b"))]
+    records = list(experiment.run_experiments(runs, synthetic_data, jobs=2))
+
+    assert [record["train"]["seed"] for record in records] == [3, 4]
+    assert [record["train_cpus"] for record in records] == [1, 1]
+    for record in records:
+        assert np.isfinite(record["val"]["mpjpe_3d_cm"]) and record["params"] > 0
+    assert list(experiment.run_experiments(runs, synthetic_data, jobs=1)) == records  # read back
+    clash = [runs[0], (model_config, train_config, runs[1][2])]  # seed 0 into b's folder
+    with pytest.raises(FileExistsError, match="other configs"):
+        list(experiment.run_experiments(clash, synthetic_data, jobs=2))
+
+
 @pytest.fixture
 def recorded(monkeypatch):
     """Replaces training by a recorder: cell i gets MPJPE 3D = i + 1 cm, 2D = 10 (i + 1) px."""
@@ -64,8 +83,7 @@ def recorded(monkeypatch):
                 "params": 100 * len(calls), "train_seconds": 2.0, "val": metrics,
                 "test": dict(metrics, mpjpe_3d_cm=error + 0.5)}
 
-    monkeypatch.setattr(ablations, "run_experiment", run_experiment)
-    monkeypatch.setattr(sweep, "run_experiment", run_experiment)
+    monkeypatch.setattr(experiment, "run_experiment", run_experiment)
     monkeypatch.setattr(ablations, "mean_pose_record", lambda config, data: {
         split: {"mpjpe_3d_cm": 20.0, "mpjpe_2d_px": 30.0} for split in experiment.SPLITS})
     return calls
@@ -163,6 +181,22 @@ def test_set_overrides_model_config_fields_of_every_variant(recorded, synthetic_
     assert no_rgb["model"] == dataclasses.replace(full["model"], use_rgb=False)
 
 
+def test_jobs_reach_the_experiments(recorded, synthetic_data, tmp_path, monkeypatch):
+    jobs = []
+
+    def run_experiments(experiments, data_dir, jobs_at_once, verbose):
+        jobs.append(jobs_at_once)
+        return experiment.run_experiments(experiments, data_dir, 1, verbose)
+
+    monkeypatch.setattr(ablations, "run_experiments", run_experiments)
+    monkeypatch.setattr(sweep, "run_experiments", run_experiments)
+    cli.main(["ablations", *BUDGET, "--data", synthetic_data, "--variants", "full", "--jobs",
+              "2", "--out", str(tmp_path / "a")])
+    cli.main(["sweep", *BUDGET, "--data", synthetic_data, "--lambdas", "0", "--fracs-3d", "0.5",
+              "--out", str(tmp_path / "s")])
+    assert jobs == [2, 1] and len(recorded) == 2
+
+
 @pytest.mark.parametrize("argv, message", [
     (["ablations", "--steps", "3", "--epochs", "2"], "multiple of --epochs"),
     (["ablations", "--variants", "full,bogus"], "comma-separated subset"),
@@ -173,6 +207,8 @@ def test_set_overrides_model_config_fields_of_every_variant(recorded, synthetic_
     (["ablations", "--set", "fourier_sigma=x"], "fourier_sigma: expected a float"),
     (["ablations", "--set", "use_rgb=yes"], "use_rgb: expected true or false"),
     (["ablations", "--set", "seed=3"], "set it with --seed"),
+    (["ablations", "--jobs", "0"], "integer >= 1"),
+    (["sweep", "--jobs", "1000"], "--jobs: expected 1 to"),
 ])
 def test_bad_arguments_name_the_flag(argv, message, capsys):
     with pytest.raises(SystemExit):

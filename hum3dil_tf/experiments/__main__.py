@@ -56,6 +56,13 @@ def _non_negative(text):
     return value
 
 
+def _positive_int(text):
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text}")
+    return value
+
+
 def _override(text):
     """FIELD=VALUE of a ModelConfig field -> (field, value of the field's type).
 
@@ -99,6 +106,9 @@ def parse_args(argv=None):
                         metavar="FIELD=VALUE",
                         help="override a ModelConfig field of the preset, e.g. "
                              "--set fourier_sigma=10 (repeatable)")
+    common.add_argument("--jobs", type=_positive_int, default=1,
+                        help="train this many variants or grid cells at once, each in its "
+                             "own process pinned to its share of the CPUs (Linux; default 1)")
     common.add_argument("--out", default=DEFAULT_OUT, help="folder for the result files")
     common.add_argument("--runs", help=f"folder for the run folders "
                                        f"(default {DEFAULT_RUNS}/<command>)")
@@ -126,6 +136,9 @@ def parse_args(argv=None):
     if args.steps is not None and (args.steps < args.epochs or args.steps % args.epochs):
         parser.error(f"--steps: expected a positive multiple of --epochs ({args.epochs}), "
                      f"got {args.steps}")
+    if args.jobs > experiment.max_jobs():
+        parser.error(f"--jobs: expected 1 to {experiment.max_jobs()} (one per CPU this process "
+                     f"may use; more than 1 only on Linux), got {args.jobs}")
     if args.minutes_per_variant is not None and args.minutes_per_variant <= 0:
         parser.error(f"--minutes-per-variant: expected > 0, got {args.minutes_per_variant}")
     return args, train_config
@@ -158,12 +171,12 @@ def main(argv=None):
         train_config = dataclasses.replace(train_config, steps_per_epoch=steps // args.epochs)
         if args.command == "ablations":
             results = ablations.run_ablations(model_config, train_config, data_dir, runs,
-                                              args.variants)
+                                              args.variants, args.jobs)
             paths = ablations.write_ablations(args.out, results, data_dir, args.preset)
             print(ablations.ablation_table(results))
         else:
             results = sweep.run_sweep(model_config, train_config, data_dir, runs, args.lambdas,
-                                      args.fracs_3d)
+                                      args.fracs_3d, args.jobs)
             paths = sweep.write_sweep(args.out, results, data_dir, args.preset)
     except (EvaluationError, schema.DatasetError, RunError, FileNotFoundError,
             FileExistsError) as error:

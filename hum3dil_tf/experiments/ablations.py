@@ -10,7 +10,7 @@ import os
 
 from hum3dil_tf import plots
 from hum3dil_tf.experiments import report
-from hum3dil_tf.experiments.experiment import describe_budget, mean_pose_record, run_experiment
+from hum3dil_tf.experiments.experiment import describe_budget, mean_pose_record, run_experiments
 from hum3dil_tf.json_file import write_json
 from hum3dil_tf.run import Run
 
@@ -39,23 +39,23 @@ VARIANTS = {
 
 
 def run_ablations(model_config, train_config, data_dir, runs_dir, names=tuple(VARIANTS),
-                  verbose=2):
+                  jobs=1, verbose=2):
     """Trains and evaluates the variants `names` (keys of VARIANTS), in Table 3's order.
 
-    Each variant trains into runs_dir/<name>. Returns {"rows": [dict(record of
-    experiment.run_experiment, variant=name)], "mean_pose": val/test metrics of the mean
-    training pose, "budget": one sentence on the shared budget}.
+    Each variant trains into runs_dir/<name>, `jobs` at once (experiment.run_experiments).
+    Returns {"rows": [dict(record of experiment.run_experiment, variant=name)], "mean_pose":
+    val/test metrics of the mean training pose, "budget": one sentence on the shared budget}.
     """
     unknown = sorted(set(names) - set(VARIANTS))
     if unknown:
         raise ValueError(f"variants: unknown {unknown}; expected some of {list(VARIANTS)}")
+    chosen = [n for n in VARIANTS if n in names]
+    experiments = [(dataclasses.replace(model_config, **VARIANTS[name].model_changes),
+                    dataclasses.replace(train_config, **VARIANTS[name].train_changes),
+                    os.path.join(runs_dir, name)) for name in chosen]
     rows = []
-    for name in (n for n in VARIANTS if n in names):
-        variant = VARIANTS[name]
-        run_dir = os.path.join(runs_dir, name)
-        record = run_experiment(dataclasses.replace(model_config, **variant.model_changes),
-                                dataclasses.replace(train_config, **variant.train_changes),
-                                data_dir, run_dir, verbose)
+    for name, (_, _, run_dir), record in zip(
+            chosen, experiments, run_experiments(experiments, data_dir, jobs, verbose)):
         rows.append(dict(record, variant=name, val_curve=val_curve(Run(run_dir), train_config)))
         print(f"{name}: {_summary_line(record)}")
     budget = (f"{describe_budget(train_config)}, λ = {train_config.lambda_2d:g} (0 in the "
@@ -109,7 +109,7 @@ def write_ablations(out_dir, results, data_dir, preset):
         f"Data: `{data_dir}` (val {val_examples} examples, test {test_examples}); "
         f"preset `{preset}`. One budget for every variant: {results['budget']}. "
         "Metrics: MPJPE of the model after its last step; the paper's are on WOD validation.",
-        "", ablation_table(results), "", report.provenance()]
+        "", ablation_table(results), "", report.train_cpus(rows), "", report.provenance()]
     curves = {VARIANTS[row["variant"]].label: row["val_curve"] for row in rows
               if row.get("val_curve")}
     if curves:

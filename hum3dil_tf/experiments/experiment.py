@@ -6,9 +6,16 @@ metrics on val and test of the model after the last step (not RUN/best.keras, wh
 on val). A folder whose experiment.json holds the same configs and data is read back instead
 of trained again, and an unfinished run is resumed, so an interrupted ablation or sweep
 continues where it stopped.
+
+Experiments can train side by side (run_experiments, jobs > 1), each in its own process pinned
+to its share of the CPUs: on 2 cores, one step of the small preset (batch 16) does not keep both
+busy, and two one-core runs make about 1.6 times the steps per second of one two-core run
+(docs/experiments.md).
 """
 
+import concurrent.futures
 import json
+import multiprocessing
 import os
 import time
 
@@ -37,7 +44,8 @@ def run_experiment(model_config, train_config, data_dir, run_dir, verbose=2):
 
     Record: {"model": ModelConfig fields, "train": TrainConfig fields, "data": absolute path,
     "params": int, "train_seconds": wall time of training.train (steps and per-epoch
-    validation), "val" and "test": {METRIC_KEYS: value or None}}.
+    validation), "train_cpus": the CPUs the training process could run on, "val" and "test":
+    {METRIC_KEYS: value or None}}.
     Raises FileExistsError when run_dir holds another experiment, RunError when it holds an
     unfinished run with other settings.
     """
@@ -56,12 +64,72 @@ def run_experiment(model_config, train_config, data_dir, run_dir, verbose=2):
                    verbose=verbose)
     train_seconds = time.perf_counter() - start
     _, model = run.last_checkpoint(compile=False)
-    record = dict(configs, params=model.count_params(), train_seconds=train_seconds)
+    record = dict(configs, params=model.count_params(), train_seconds=train_seconds,
+                  train_cpus=len(_cpus()))
     for split in SPLITS:
         summary = evaluation.summarize(evaluation.predict_split(model, data_dir, split))
         record[split] = {key: summary[key] for key in METRIC_KEYS}
     write_json(path, record)
     return record
+
+
+def run_experiments(experiments, data_dir, jobs=1, verbose=2):
+    """Yields the record of each (model_config, train_config, run_dir) of `experiments`, in order.
+
+    jobs == 1 trains them one after another in this process. jobs > 1 trains up to `jobs` at
+    once in their own processes, process k pinned to every jobs-th CPU of this process from
+    the k-th (Linux); their Keras logs are silenced, so each record is printed by the caller.
+    An error of one experiment is raised once the experiments already started have ended; those
+    not started are cancelled (their folders stay as they were, a rerun resumes them).
+    """
+    if jobs == 1:
+        for model_config, train_config, run_dir in experiments:
+            yield run_experiment(model_config, train_config, data_dir, run_dir, verbose)
+        return
+    if not 1 < jobs <= max_jobs():
+        raise ValueError(f"jobs: expected 1 to {max_jobs()}, got {jobs}")
+    cpus = sorted(_cpus())
+    # spawn: a forked child would inherit this process's TensorFlow runtime and its threads.
+    context = multiprocessing.get_context("spawn")
+    shares = context.Queue()
+    for k in range(jobs):
+        shares.put(cpus[k::jobs])
+    with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=context, initializer=_pin,
+                                                initargs=(shares,)) as executor:
+        futures = [executor.submit(run_experiment, model_config, train_config, data_dir,
+                                   run_dir, 0)
+                   for model_config, train_config, run_dir in experiments]
+        try:
+            for future in futures:
+                yield future.result()
+        except BaseException:
+            for future in futures:
+                future.cancel()
+            raise
+
+
+def max_jobs():
+    """The most experiments run_experiments can train at once here: one per CPU this process
+    may use, where processes can be pinned to CPUs (Linux); 1 elsewhere."""
+    return len(_cpus()) if hasattr(os, "sched_setaffinity") else 1
+
+
+def _cpus():
+    """The CPUs this process may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        return os.sched_getaffinity(0)
+    return set(range(os.cpu_count() or 1))
+
+
+def _pin(shares):
+    """Worker initializer: pins every thread of this process to the next share of CPUs.
+
+    Runs before the worker's first TensorFlow op, so TensorFlow sizes its thread pools (at
+    its first op, from the CPUs the process may use) to the share. Each thread is pinned, as
+    Linux keeps one CPU mask per thread (importing TensorFlow may already have started some)."""
+    share = shares.get()
+    for thread_id in os.listdir("/proc/self/task"):
+        os.sched_setaffinity(int(thread_id), share)
 
 
 def mean_pose_record(model_config, data_dir):

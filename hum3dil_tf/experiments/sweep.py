@@ -12,7 +12,7 @@ import numpy as np
 
 from hum3dil_tf import plots
 from hum3dil_tf.experiments import report
-from hum3dil_tf.experiments.experiment import describe_budget, run_experiment
+from hum3dil_tf.experiments.experiment import describe_budget, run_experiments
 from hum3dil_tf.json_file import write_json
 
 
@@ -21,26 +21,28 @@ def cell_name(lambda_2d, frac_3d):
     return f"lambda{lambda_2d:g}-frac{frac_3d:g}"
 
 
-def run_sweep(model_config, train_config, data_dir, runs_dir, lambdas, fracs_3d, verbose=2):
-    """Trains and evaluates every (λ, frac_3d) cell into runs_dir/<cell_name>.
+def run_sweep(model_config, train_config, data_dir, runs_dir, lambdas, fracs_3d, jobs=1,
+              verbose=2):
+    """Trains and evaluates every (λ, frac_3d) cell into runs_dir/<cell_name>, `jobs` at once
+    (experiment.run_experiments).
 
     Returns {"lambdas": [R], "fracs_3d": [C], "cells": [R][C] records of
     experiment.run_experiment, "budget": describe_budget(train_config)}.
     """
     if not lambdas or not fracs_3d:
         raise ValueError("lambdas, fracs_3d: expected at least one value each")
-    cells = []
-    for lambda_2d in lambdas:
-        cells.append([])
-        for frac_3d in fracs_3d:
-            name = cell_name(lambda_2d, frac_3d)
-            record = run_experiment(
-                model_config, dataclasses.replace(train_config, lambda_2d=lambda_2d,
-                                                  frac_3d=frac_3d),
-                data_dir, os.path.join(runs_dir, name), verbose)
-            cells[-1].append(record)
-            print(f"{name}: trained in {record['train_seconds']:.0f} s; val MPJPE 3D "
-                  f"{report.number(record['val']['mpjpe_3d_cm'])} cm")
+    grid = [(lambda_2d, frac_3d) for lambda_2d in lambdas for frac_3d in fracs_3d]
+    experiments = [(model_config,
+                    dataclasses.replace(train_config, lambda_2d=lambda_2d, frac_3d=frac_3d),
+                    os.path.join(runs_dir, cell_name(lambda_2d, frac_3d)))
+                   for lambda_2d, frac_3d in grid]
+    records = []
+    for (lambda_2d, frac_3d), record in zip(
+            grid, run_experiments(experiments, data_dir, jobs, verbose)):
+        records.append(record)
+        print(f"{cell_name(lambda_2d, frac_3d)}: trained in {record['train_seconds']:.0f} s; "
+              f"val MPJPE 3D {report.number(record['val']['mpjpe_3d_cm'])} cm")
+    cells = [records[i:i + len(fracs_3d)] for i in range(0, len(records), len(fracs_3d))]
     return {"lambdas": list(lambdas), "fracs_3d": list(fracs_3d), "cells": cells,
             "budget": describe_budget(train_config)}
 
@@ -74,7 +76,9 @@ def write_sweep(out_dir, results, data_dir, preset):
              f"Data: `{data_dir}`; preset `{preset}`. One budget for every cell: "
              f"{results['budget']}. Metrics: MPJPE of the model after its last step.", "",
              "Val MPJPE 3D (cm):", "", surface, "", "All metrics:", "",
-             report.markdown_table(header, rows), "", f"![sweep]({os.path.basename(png_path)})",
+             report.markdown_table(header, rows), "",
+             report.train_cpus([cell for row in results["cells"] for cell in row]), "",
+             f"![sweep]({os.path.basename(png_path)})",
              "", report.provenance()]
     md_path = os.path.join(out_dir, "sweep.md")
     with open(md_path, "w") as f:
