@@ -161,7 +161,8 @@ def describe_devices():
                  for gpu in gpus]
         return f"training on {len(gpus)} GPU(s): {', '.join(names)}"
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return f"training on the CPU ({cores} cores; no GPU visible to TensorFlow)"
+    return (f"training on the CPU ({cores} core{'s' if cores != 1 else ''}; no GPU visible to "
+            "TensorFlow)")
 
 
 def check_data(data_dir, train_config, strict=False):
