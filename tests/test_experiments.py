@@ -17,7 +17,7 @@ import pytest
 from conftest import tiny_model_config
 from hum3dil_tf import config as configs
 from hum3dil_tf.experiments import __main__ as cli
-from hum3dil_tf.experiments import ablations, experiment, sweep
+from hum3dil_tf.experiments import ablations, experiment, report, sweep
 
 BUDGET = ["--preset", "tiny", "--steps", "4", "--epochs", "2", "--batch-size", "4",
           "--lr", "1e-3"]
@@ -59,6 +59,7 @@ def test_experiments_side_by_side_train_on_one_cpu_each_in_order(synthetic_data,
 
     assert [record["train"]["seed"] for record in records] == [3, 4]
     assert [record["train_cpus"] for record in records] == [1, 1]
+    assert "on 1 of the machine's" in report.train_cpus(records)
     for record in records:
         assert np.isfinite(record["val"]["mpjpe_3d_cm"]) and record["params"] > 0
     assert list(experiment.run_experiments(runs, synthetic_data, jobs=1)) == records  # read back
@@ -114,6 +115,8 @@ def test_ablations_cli_trains_the_chosen_variants_under_one_budget(recorded, syn
         ["mean training pose (reference)", "", "", "20.00", "30.00", "20.00", "30.00", "0", ""]]
     with open(out / "ablations.json") as f:
         assert [row["variant"] for row in json.load(f)["rows"]] == ["no_rgb", "full"]
+    with open(out / "ablations.md") as f:
+        assert "on an unrecorded number of the machine's" in f.read()  # no train_cpus
 
 
 def test_ablations_draw_the_val_curve_of_every_variant(recorded, synthetic_data, tmp_path):

@@ -9,8 +9,8 @@ continues where it stopped.
 
 Experiments can train side by side (run_experiments, jobs > 1), each in its own process pinned
 to its share of the CPUs: on 2 cores, one step of the small preset (batch 16) does not keep both
-busy, and two one-core runs make about 1.6 times the steps per second of one two-core run
-(docs/experiments.md).
+busy, and two one-core runs made 1.27 times the steps per second of one two-core run over 6,000
+steps (docs/experiments.md, "Two runs at once").
 """
 
 import concurrent.futures

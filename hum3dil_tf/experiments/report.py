@@ -26,7 +26,7 @@ def provenance():
 def train_cpus(records):
     """One sentence: on how many CPUs the records' train times were measured."""
     counts = sorted({record.get("train_cpus") for record in records}, key=str)
-    named = " or ".join("an unrecorded number of" if n is None else str(n) for n in counts)
+    named = " or ".join("an unrecorded number" if n is None else str(n) for n in counts)
     return (f"Train time: wall seconds of each run's training (steps and validation passes) on "
-            f"{named} CPU(s) of the machine's {os.cpu_count()}; runs on fewer ran side by side "
-            "(`--jobs`).")
+            f"{named} of the machine's {os.cpu_count()} CPUs (`--jobs` gives each run its "
+            "share).")
