@@ -56,13 +56,6 @@ def _non_negative(text):
     return value
 
 
-def _positive_int(text):
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text}")
-    return value
-
-
 def _override(text):
     """FIELD=VALUE of a ModelConfig field -> (field, value of the field's type).
 
@@ -106,7 +99,7 @@ def parse_args(argv=None):
                         metavar="FIELD=VALUE",
                         help="override a ModelConfig field of the preset, e.g. "
                              "--set fourier_sigma=10 (repeatable)")
-    common.add_argument("--jobs", type=_positive_int, default=1,
+    common.add_argument("--jobs", type=cli.positive_int, default=1,
                         help="train this many variants or grid cells at once, each in its "
                              "own process pinned to its share of the CPUs (Linux; default 1)")
     common.add_argument("--out", default=DEFAULT_OUT, help="folder for the result files")
