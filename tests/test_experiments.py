@@ -184,6 +184,7 @@ def test_set_overrides_model_config_fields_of_every_variant(recorded, synthetic_
     assert no_rgb["model"] == dataclasses.replace(full["model"], use_rgb=False)
 
 
+@pytest.mark.skipif(experiment.max_jobs() < 2, reason="--jobs 2 needs 2 CPUs and Linux")
 def test_jobs_reach_the_experiments(recorded, synthetic_data, tmp_path, monkeypatch):
     jobs = []
 
