@@ -30,6 +30,8 @@ TRAIN_FLAGS = {
                                        "steps (0: none)"),
     "seed": ("--seed", "seed of the data order, the initial weights and the Fourier features"),
     "augment": ("--augment", "flip / point jitter / colour jitter (not in the paper)"),
+    "cache_examples": ("--cache-examples", "decode the train split once and hold it in memory "
+                                           "(faster steps on a CPU; needs the RAM)"),
     "precision": ("--precision", "Keras dtype policy: float32, or mixed_bfloat16 (bfloat16 "
                                  "U-Net and backbone; geometry, losses and outputs float32)"),
 }

@@ -34,7 +34,7 @@ MONITOR = "val_mpjpe_3d_cm"  # best.keras has the lowest value of this history c
 # train the epochs added at a rate of 0).
 RESUMABLE_FIELDS = ("epochs",)
 # TrainConfig fields added after runs were written, with the value those runs trained with.
-ADDED_TRAIN_FIELDS = {"lr_schedule": "exponential", "warmup_steps": 0}
+ADDED_TRAIN_FIELDS = {"lr_schedule": "exponential", "warmup_steps": 0, "cache_examples": False}
 _EPOCH_FILE = re.compile(r"epoch-(\d+)\.keras")
 _TEMPORARY = re.compile(r"\..+\.tmp-\d+(\.\w+)?")
 

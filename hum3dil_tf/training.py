@@ -254,12 +254,15 @@ def train(model_config, train_config, data_dir, run_dir, resume=False, strategy_
                                              on_gpu=bool(tf.config.list_physical_devices("GPU")))]
         if chief:
             callbacks.insert(1, keras.callbacks.TensorBoard(run.logs_dir))
+        cache = pipeline.ExampleCache() if train_config.cache_examples else None
         for epoch in range(start_epoch, train_config.epochs):
             dataset = pipeline.build_dataset(
                 data_dir, "train", model_config, train_config.batch_size, training=True,
                 frac_3d=train_config.frac_3d, point_buckets=train_config.point_buckets,
                 augment=train_config.augment,
-                seed=train_config.seed * EPOCH_SEED_STRIDE + epoch)
+                seed=train_config.seed * EPOCH_SEED_STRIDE + epoch, cache=cache)
+            if cache is not None and epoch == start_epoch:
+                print(cache.summary())
             model.fit(_shard_by_data(dataset), validation_data=val_data, initial_epoch=epoch,
                       epochs=epoch + 1, steps_per_epoch=steps, callbacks=callbacks,
                       verbose=verbose)

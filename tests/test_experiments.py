@@ -46,6 +46,16 @@ def test_run_experiment_trains_the_budget_evaluates_and_reads_back(synthetic_dat
     with pytest.raises(FileExistsError, match="other configs"):
         experiment.run_experiment(model_config, dataclasses.replace(train_config, seed=1),
                                   synthetic_data, run)
+    # A record written before TrainConfig had cache_examples reads back as its default (off).
+    older = dict(record, train={k: v for k, v in record["train"].items()
+                                if k != "cache_examples"})
+    with open(os.path.join(run, experiment.RECORD_FILE), "w") as f:
+        json.dump(older, f)
+    assert experiment.run_experiment(model_config, train_config, synthetic_data, run) == older
+    with pytest.raises(FileExistsError, match="other configs"):
+        experiment.run_experiment(
+            model_config, dataclasses.replace(train_config, cache_examples=True),
+            synthetic_data, run)
 
 
 @pytest.mark.skipif(experiment.max_jobs() < 2, reason="needs 2 CPUs and Linux to pin to")

@@ -393,6 +393,77 @@ def test_same_seed_gives_the_same_batches(mixed_root):
 
 
 # ---------------------------------------------------------------------------------------
+# the example cache
+
+def by_box(batches):
+    """{box_3d rounded: (image, points_box) of each draw} over (x, y) batches."""
+    draws = {}
+    for x, _ in batches:
+        for box, image, points in zip(x["box_3d"], x["image"], x["points_box"]):
+            draws.setdefault(tuple(box.round(4)), []).append((image, points))
+    return draws
+
+
+def test_cached_streams_decode_once_and_pass_over_every_example(mixed_root):
+    root, _ = mixed_root
+    cache = pipeline.ExampleCache()
+
+    def cached(seed):  # 3 of the 6 3D-labelled and 5 of the 10 2D-only examples a batch
+        return pipeline.build_dataset(root, "train", CONFIG, 8, True, frac_3d=0.375,
+                                      seed=seed, cache=cache)
+
+    first = first_batches(cached(0), 6)
+    assert (cache.count, len(cache._streams)) == (16, 2)
+    second = first_batches(cached(1), 2)  # e.g. the next epoch: no second decoding
+    assert cache.count == 16 and "held 16 decoded examples" in cache.summary()
+    for batches in (first, second):
+        # The first two batches are one pass over each stream: every example once.
+        boxes = {tuple(b.round(4)) for x, _ in batches[:2] for b in x["box_3d"]}
+        assert len(boxes) == 16
+        for _, y in batches:
+            np.testing.assert_array_equal(np.flatnonzero(has_3d_labels(y)), [0, 2, 5])
+
+    uncached = by_box(first_batches(pipeline.build_dataset(
+        root, "train", CONFIG, 8, True, frac_3d=0.375, seed=0), 6))
+    draws = by_box(first)
+    assert set(draws) == set(uncached)
+    for box, images_points in draws.items():
+        for image, _ in images_points:  # the same decoded crop
+            np.testing.assert_array_equal(image, uncached[box][0][0])
+    # An example with 40 points (more than max_points 16) gets a new sample at each draw.
+    trimmed = [pairs for pairs in draws.values() if pairs[0][1].any(axis=1).all()]
+    assert trimmed and all(not np.array_equal(pairs[0][1], pairs[1][1]) for pairs in trimmed)
+
+
+def test_cached_batches_repeat_with_the_seed_and_keep_buckets(mixed_root):
+    root, _ = mixed_root
+
+    def batches(seed, cache):
+        return first_batches(pipeline.build_dataset(
+            root, "train", CONFIG, 4, True, point_buckets=BUCKETS, augment=True, seed=seed,
+            cache=cache), 4)
+
+    cache = pipeline.ExampleCache()
+    a, b, c = batches(3, cache), batches(3, pipeline.ExampleCache()), batches(4, cache)
+    for (xa, ya), (xb, yb) in zip(a, b):
+        for key in xa:
+            np.testing.assert_array_equal(xa[key], xb[key])
+        for key in ya:
+            np.testing.assert_array_equal(ya[key], yb[key])
+    assert any(not np.array_equal(xa["box_3d"], xc["box_3d"]) for (xa, _), (xc, _) in zip(a, c))
+    for x, y in a + c:
+        assert has_3d_labels(y).sum() == 1
+        assert x["points_box"].shape[1] in pipeline.point_bucket_sizes(16, BUCKETS)
+
+
+def test_an_empty_cached_stream_raises(tmp_path):
+    make_split(tmp_path, "train", num_3d=0, num_2d=4, num_shards=1)
+    with pytest.raises(tf.errors.InvalidArgumentError, match="no usable 3D-labelled"):
+        first_batches(pipeline.build_dataset(tmp_path, "train", CONFIG, 4, True,
+                                             cache=pipeline.ExampleCache()), 1)
+
+
+# ---------------------------------------------------------------------------------------
 # bad data
 
 def corrupt_records(rng):
@@ -506,3 +577,5 @@ def test_bad_arguments_get_clear_errors(tmp_path, mixed_root):
         pipeline.build_dataset(root, "train", CONFIG, 4, True, point_buckets=17)
     with pytest.raises(ValueError, match="augment"):
         pipeline.build_dataset(root, "test", CONFIG, 4, False, augment=True)
+    with pytest.raises(ValueError, match="cache: .*training only"):
+        pipeline.build_dataset(root, "test", CONFIG, 4, False, cache=pipeline.ExampleCache())

@@ -114,7 +114,8 @@ def test_a_run_written_before_the_schedule_fields_resumes_with_their_defaults(tm
     run = Run(str(tmp_path / "run"))
     config = Run.config(tiny_model_config(), _train_config(), "data", "default")
     older = dict(config, train={name: value for name, value in config["train"].items()
-                                if name not in ("lr_schedule", "warmup_steps")})
+                                if name not in ("lr_schedule", "warmup_steps",
+                                                "cache_examples")})
     run.write_config(older)
     run.check_resume(config)
     with pytest.raises(RunError, match=r"train.warmup_steps 5 \(the run's: 0\)"):
@@ -135,6 +136,18 @@ def test_more_epochs_continue_a_run_but_one_whose_cosine_schedule_has_ended(tmp_
                 run.check_resume(longer)
         else:
             run.check_resume(longer)
+
+
+def test_a_run_with_the_example_cache_decodes_once_and_trains(synthetic_data, tmp_path,
+                                                              capsys):
+    rows = training.train(tiny_model_config(), _train_config(cache_examples=True),
+                          synthetic_data, str(tmp_path / "run"), verbose=0)
+    train_count, _ = training.check_data(synthetic_data, _train_config())
+    held = [line for line in capsys.readouterr().out.splitlines() if line.startswith("held")]
+    assert len(held) == 1  # the first epoch decodes, the second reads the cache
+    assert held[0].startswith(f"held {train_count.read} decoded examples in memory")
+    assert [row["epoch"] for row in rows] == [0, 1]
+    assert all(np.isfinite(row["loss"]) and np.isfinite(row["val_mpjpe_3d_cm"]) for row in rows)
 
 
 def test_data_is_counted_once_and_checked_before_training(synthetic_data, tmp_path, capsys):
@@ -189,9 +202,11 @@ def test_train_cli_flags_take_the_config_defaults_and_one_seed():
     _, model_config, train_config = train_cli.parse_args(parser, [])
     assert (model_config, train_config) == (get_preset("paper"), TrainConfig())
     _, model_config, train_config = train_cli.parse_args(
-        parser, ["--seed", "3", "--lambda", "0.5", "--augment", "--point-buckets", "0"])
+        parser, ["--seed", "3", "--lambda", "0.5", "--augment", "--point-buckets", "0",
+                 "--cache-examples"])
     assert model_config == dataclasses.replace(get_preset("paper"), seed=3)
-    assert train_config == TrainConfig(seed=3, lambda_2d=0.5, augment=True, point_buckets=0)
+    assert train_config == TrainConfig(seed=3, lambda_2d=0.5, augment=True, point_buckets=0,
+                                       cache_examples=True)
 
 
 def test_train_cli_reports_data_and_generation_errors_in_one_line(tmp_path, capsys,

@@ -36,6 +36,11 @@ bucket_by_sequence_length groups each stream on its own, so the 3D and 2D batche
 bucket would come at each stream's own rate and could not be paired without a queue or
 reweighting.
 
+Example cache (training, `cache`, an ExampleCache): each stream is decoded once, in file
+order, and held in memory; the datasets built with the same cache (one per epoch) draw from
+it, shuffling it in full on each pass, then sample points and augment as above. On one CPU
+decoding is about a fifth of a training step of the small preset (docs/experiments.md).
+
 Evaluation (`training=False`): one pass in a fixed order (a record from each shard in turn,
 shards in file order), no shuffle, no augmentation; the last batch may be smaller. Its
 batches are (x, y, metadata), metadata {`id` (string [B]), `num_points` (int32 [B], the
@@ -279,7 +284,7 @@ def point_bucket_sizes(max_points, num_buckets):
 
 def build_dataset(root, split, config, batch_size, training, *, frac_3d=TrainConfig.frac_3d,
                   point_buckets=0, augment=False, seed=None, bad_records=None,
-                  shuffle_buffer=1024):
+                  shuffle_buffer=1024, cache=None):
     """Batches of split `split` of the dataset folder `root` (module docstring): (x, y) when
     training, (x, y, metadata) otherwise.
 
@@ -299,12 +304,14 @@ def build_dataset(root, split, config, batch_size, training, *, frac_3d=TrainCon
         (evaluation: an example's point sample depends only on seed and its id).
       bad_records: evaluation only: a BadRecords that counts and logs the skipped records
         (None: they are dropped silently; count_records counts a split).
-      shuffle_buffer: records held by each shuffle buffer.
+      shuffle_buffer: records held by each shuffle buffer (without a cache).
+      cache: training only: None decodes every record at each draw; an ExampleCache
+        decodes each once and holds it (the streams then shuffle in full on each pass).
 
     Raises:
       FileNotFoundError: no shards in root/split.
       ValueError: batch_size < 1, frac_3d outside [0, 1], point_buckets outside
-        [0, max_points], or augment without training.
+        [0, max_points], or augment or cache without training.
     """
     if batch_size < 1:
         raise ValueError(f"batch_size: expected >= 1, got {batch_size}")
@@ -312,6 +319,8 @@ def build_dataset(root, split, config, batch_size, training, *, frac_3d=TrainCon
         raise ValueError(f"frac_3d: expected a fraction in [0, 1], got {frac_3d}")
     if augment and not training:
         raise ValueError("augment: augmentation is for training only (training=False)")
+    if cache is not None and not training:
+        raise ValueError("cache: the example cache is for training only (training=False)")
     if bad_records is not None and training:
         raise ValueError("bad_records: training streams do not count; use count_records")
     if point_buckets and training:
@@ -332,7 +341,7 @@ def build_dataset(root, split, config, batch_size, training, *, frac_3d=TrainCon
                    f"{size} of them in every batch of {batch_size}")
         stream_seed = None if seed is None else seed + int(has_3d)
         streams.append(_training_stream(files, has_3d, size * window, config, augment,
-                                        stream_seed, shuffle_buffer, missing))
+                                        stream_seed, shuffle_buffer, missing, cache))
     order = _mixed_order(num_3d, batch_size) if len(streams) == 2 else list(range(batch_size))
     if not point_buckets:
         batches = streams[0] if len(streams) == 1 else tf.data.Dataset.zip(tuple(streams)).map(
@@ -387,20 +396,76 @@ def _mixed_order(num_3d, batch_size):
     return [slots_3d[slot] if slot in slots_3d else next(others) for slot in range(batch_size)]
 
 
-def _training_stream(files, has_3d, size, config, augment, seed, shuffle_buffer, missing):
-    """Endless batches of `size` examples with (has_3d) or without 3D labels."""
-    records = _checked_records(files, shuffle_files=True, seed=seed, reporter=None)
-    records = records.filter(lambda serialized, is_3d: is_3d == has_3d)
-    records = records.map(lambda serialized, is_3d: serialized)
-    records = records.shuffle(shuffle_buffer, seed=seed, reshuffle_each_iteration=True)
+def _training_stream(files, has_3d, size, config, augment, seed, shuffle_buffer, missing,
+                     cache):
+    """Endless batches of `size` examples with (has_3d) or without 3D labels; with an
+    ExampleCache, drawn from its decoded examples (a full shuffle on each pass)."""
+    decode = _decoder(config.crop_height_px, config.crop_width_px)
     # repeat() ends only when the stream is empty; then the next element raises.
-    records = records.repeat().concatenate(_raising(missing))
+    raising = _raising(missing).map(decode)
+    if cache is None:
+        records = _checked_records(files, shuffle_files=True, seed=seed, reporter=None)
+        records = records.filter(lambda serialized, is_3d: is_3d == has_3d)
+        records = records.map(lambda serialized, is_3d: serialized)
+        records = records.shuffle(shuffle_buffer, seed=seed, reshuffle_each_iteration=True)
+        examples = records.repeat().map(decode, num_parallel_calls=tf.data.AUTOTUNE)
+    else:
+        examples, count = cache.stream(files, has_3d, config)
+        examples = examples.shuffle(max(count, 1), seed=seed, reshuffle_each_iteration=True)
+        examples = examples.repeat()
     seeds = tf.data.Dataset.random(seed=seed).batch(2)
-    decode = _training_decoder(config.crop_height_px, config.crop_width_px, config.max_points,
-                               augment)
-    examples = tf.data.Dataset.zip((records, seeds)).map(
-        decode, num_parallel_calls=tf.data.AUTOTUNE)
+    to_inputs = _training_inputs(config.max_points, augment)
+    examples = tf.data.Dataset.zip((examples.concatenate(raising), seeds)).map(
+        to_inputs, num_parallel_calls=tf.data.AUTOTUNE)
     return examples.batch(size, drop_remainder=True)
+
+
+class ExampleCache:
+    """The decoded examples of training splits, held in memory and shared by every training
+    dataset built with this cache (build_dataset(..., cache=...)), e.g. one per epoch: a
+    record's parsing, JPEG decoding and resizing run once per process, not at every draw.
+
+    Point sampling and augmentation still draw anew each time (they come after the cache);
+    a stream's examples are shuffled in full on each pass, from a fixed first order (the
+    shards in file order), so datasets built with the same seed give the same batches. A
+    stream is decoded in one pass on its first use. Memory: each example's crop
+    (H x W x 3 float32) and its points (N x 3 float32) plus small fields (summary()).
+    """
+
+    def __init__(self):
+        self._streams = {}
+        self.count = 0  # examples held
+        self.nbytes = 0  # of their crops and points, bytes
+
+    def summary(self):
+        """One line, e.g. 'held 4800 decoded examples in memory (their crops and points: 150
+        MB)'."""
+        return (f"held {self.count} decoded examples in memory (their crops and points: "
+                f"{self.nbytes / 1e6:.0f} MB)")
+
+    def stream(self, files, has_3d, config):
+        """(the cached dataset of decoded examples, their count) of the records of files
+        with (has_3d) or without 3D labels, decoded at the crop size of config."""
+        key = (tuple(files), has_3d, config.crop_height_px, config.crop_width_px)
+        if key not in self._streams:
+            records = _checked_records(files, shuffle_files=False, seed=None, reporter=None)
+            records = records.filter(lambda serialized, is_3d: is_3d == has_3d)
+            decode = _decoder(config.crop_height_px, config.crop_width_px)
+            examples = records.map(lambda serialized, is_3d: decode(serialized),
+                                   num_parallel_calls=tf.data.AUTOTUNE).cache()
+            # One full pass fills the cache (a later pass reads it) and counts the stream.
+            count, nbytes = (int(n) for n in examples.reduce(
+                (tf.constant(0, tf.int64),) * 2, _add_example_bytes))
+            self._streams[key] = examples, count
+            self.count += count
+            self.nbytes += nbytes
+        return self._streams[key]
+
+
+def _add_example_bytes(total, example):
+    """Running (count, bytes of the crop and the points) over decoded examples."""
+    nbytes = 4 * (tf.size(example["image"], tf.int64) + tf.size(example["points"], tf.int64))
+    return total[0] + 1, total[1] + nbytes
 
 
 def _evaluation_batches(files, config, batch_size, seed, bad_records):
@@ -416,18 +481,24 @@ def _evaluation_batches(files, config, batch_size, seed, bad_records):
 # below, on every training run and evaluation pass); a tf.function is traced once per process
 # and setting, and the datasets built later call its graph.
 @functools.lru_cache(maxsize=None)
-def _training_decoder(crop_height_px, crop_width_px, max_points, augment):
-    """A tf.function (serialized, example_seed [2] int64) -> (x, y) of a training example."""
+def _decoder(crop_height_px, crop_width_px):
+    """A tf.function serialized -> the example of decode_example."""
+    return tf.function(lambda serialized: decode_example(serialized, crop_height_px,
+                                                         crop_width_px))
+
+
+@functools.lru_cache(maxsize=None)
+def _training_inputs(max_points, augment):
+    """A tf.function (example, example_seed [2] int64) -> (x, y) of a training example."""
     @tf.function
-    def decode(serialized, example_seed):
+    def to_inputs(example, example_seed):
         sample_seed, augment_seed = tf.unstack(
             tf.random.experimental.stateless_split(example_seed, 2))
-        example = decode_example(serialized, crop_height_px, crop_width_px)
         if augment:
             example = augment_example(example, augment_seed)
         x, y, _ = to_model_inputs(example, max_points, sample_seed)
         return x, y
-    return decode
+    return to_inputs
 
 
 @functools.lru_cache(maxsize=None)

@@ -27,7 +27,7 @@ DEFAULT_STEPS = 500
 # The training flags the experiments take (cli.TRAIN_FLAGS); the others keep their defaults.
 COMMON_FLAGS = cli.train_flags(
     "epochs", "batch_size", "learning_rate", "lr_decay_rate", "lr_schedule", "warmup_steps",
-    "seed", "augment",
+    "seed", "augment", "cache_examples",
     epochs="the steps are split into this many epochs (a val pass and a checkpoint after "
            "each, the learning rate decayed once per epoch; default 1)")
 ABLATION_FLAGS = cli.train_flags("lambda_2d", "frac_3d", lambda_2d="λ of every variant but λ = 0")

@@ -25,7 +25,7 @@ from hum3dil_tf import evaluation, losses, training
 from hum3dil_tf.data import pipeline
 from hum3dil_tf.json_file import write_json
 from hum3dil_tf.model import build_model
-from hum3dil_tf.run import Run
+from hum3dil_tf.run import ADDED_TRAIN_FIELDS, Run
 
 RECORD_FILE = "experiment.json"
 SPLITS = ("val", "test")
@@ -54,7 +54,10 @@ def run_experiment(model_config, train_config, data_dir, run_dir, verbose=2):
     if os.path.exists(path):
         with open(path) as f:
             record = json.load(f)
-        if {key: record.get(key) for key in configs} != configs:
+        stored = {key: record.get(key) for key in configs}
+        if isinstance(stored["train"], dict):  # a record written before a field was added
+            stored["train"] = {**ADDED_TRAIN_FIELDS, **stored["train"]}
+        if stored != configs:
             raise FileExistsError(f"{path}: holds an experiment with other configs or data; "
                                   "choose another --runs folder")
         return record
@@ -147,7 +150,8 @@ def seconds_per_step(model_config, train_config, data_dir, timed_steps=20):
     dataset = pipeline.build_dataset(
         data_dir, "train", model_config, train_config.batch_size, training=True,
         frac_3d=train_config.frac_3d, point_buckets=train_config.point_buckets,
-        augment=train_config.augment, seed=train_config.seed)
+        augment=train_config.augment, seed=train_config.seed,
+        cache=pipeline.ExampleCache() if train_config.cache_examples else None)
     model.fit(dataset, steps_per_epoch=WARMUP_STEPS, epochs=1, verbose=0)
     start = time.perf_counter()
     model.fit(dataset, steps_per_epoch=timed_steps, epochs=1, verbose=0)
@@ -164,4 +168,5 @@ def describe_budget(train_config):
         schedule += f", warm-up {t.warmup_steps} steps"
     return (f"{steps} steps ({t.epochs} epoch{'s' if t.epochs > 1 else ''} of "
             f"{t.steps_per_epoch}), batch {t.batch_size}, learning rate {t.learning_rate:g} "
-            f"({schedule}), seed {t.seed}, augmentation {'on' if t.augment else 'off'}")
+            f"({schedule}), seed {t.seed}, augmentation {'on' if t.augment else 'off'}"
+            + (", decoded examples held in memory" if t.cache_examples else ""))
