@@ -38,8 +38,9 @@ reweighting.
 
 Example cache (training, `cache`, an ExampleCache): each stream is decoded once, in file
 order, and held in memory; the datasets built with the same cache (one per epoch) draw from
-it, shuffling it in full on each pass, then sample points and augment as above. On one CPU
-decoding is about a fifth of a training step of the small preset (docs/experiments.md).
+it, shuffling it in full on each pass, then sample points and augment as above. It pays
+where decoding competes with training for the CPU (docs/experiments.md, "The example
+cache"); it costs the memory of the decoded split.
 
 Evaluation (`training=False`): one pass in a fixed order (a record from each shard in turn,
 shards in file order), no shuffle, no augmentation; the last batch may be smaller. Its
