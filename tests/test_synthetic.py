@@ -282,6 +282,16 @@ def test_cli_and_show(tmp_path):
     info = schema.read_dataset_info(str(out))
     assert info["seed"] == 1 and info["generator_version"] == generator.GENERATOR_VERSION
     assert sum(c["examples"] for c in info["counts"].values()) == 4
+    far = tmp_path / "far"
+    cli.main(["--out", str(far), "--num", "4", "--seed", "1", "--workers", "1",
+              "--min-distance-m", "30", "--mean-distance-m", "35", "--max-distance-m", "40",
+              "--no-progress"])
+    assert schema.read_dataset_info(str(far))["config"]["min_distance_m"] == 30.0
+    laser_xy = rig_lib.load_rig()["lasers"]["TOP"]["extrinsic"][:2, 3]
+    far_m = [np.linalg.norm(schema.parse_example(r)["box/3d"].numpy()[:2] - laser_xy)
+             for split in schema.SPLITS
+             for r in tf.data.TFRecordDataset(schema.split_files(str(far), split))]
+    assert len(far_m) == 4 and min(far_m) >= 29.5 and max(far_m) <= 40.5
     png = tmp_path / "samples.png"
     show.main([str(out), "--split", "train", "--n", "2", "--out", str(png)])
     assert png.stat().st_size > 10_000

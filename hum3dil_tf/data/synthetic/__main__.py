@@ -21,6 +21,12 @@ def main(argv=None):
     parser.add_argument("--examples-per-subject", type=int, default=defaults.examples_per_subject)
     parser.add_argument("--examples-per-shard", type=int, default=defaults.examples_per_shard)
     parser.add_argument("--max-crop-side-px", type=int, default=defaults.max_crop_side_px)
+    parser.add_argument("--min-distance-m", type=float, default=defaults.min_distance_m,
+                        help="nearest pedestrian, m from the TOP LiDAR (default %(default)s)")
+    parser.add_argument("--mean-distance-m", type=float, default=defaults.mean_distance_m,
+                        help="mean distance, m (default %(default)s)")
+    parser.add_argument("--max-distance-m", type=float, default=defaults.max_distance_m,
+                        help="farthest pedestrian, m (default %(default)s)")
     parser.add_argument("--train-mix", type=float, nargs=3, default=defaults.train_mix,
                         metavar=("2D", "3D", "BOTH"),
                         help="relative counts of train examples with 2D only, 3D only and both "
@@ -31,7 +37,8 @@ def main(argv=None):
         defaults, val_frac=args.val_frac, test_frac=args.test_frac,
         examples_per_subject=args.examples_per_subject,
         examples_per_shard=args.examples_per_shard, max_crop_side_px=args.max_crop_side_px,
-        train_mix=tuple(args.train_mix))
+        train_mix=tuple(args.train_mix), min_distance_m=args.min_distance_m,
+        mean_distance_m=args.mean_distance_m, max_distance_m=args.max_distance_m)
     info = generator.generate_dataset(args.out, args.num, args.seed, args.workers, config,
                                       progress=not args.no_progress)
     for split, counts in info["counts"].items():
