@@ -9,6 +9,10 @@ that checks what each variant or grid cell would train.
 import dataclasses
 import json
 import os
+import signal
+import subprocess
+import sys
+import time
 
 import matplotlib.image
 import numpy as np
@@ -192,6 +196,67 @@ def test_set_overrides_model_config_fields_of_every_variant(recorded, synthetic_
     no_rgb, full = recorded
     assert (full["model"].fourier_sigma, full["model"].use_depth) == (10.0, False)
     assert no_rgb["model"] == dataclasses.replace(full["model"], use_rgb=False)
+
+
+_LONG_JOBS = """
+import json, sys
+from hum3dil_tf import config as configs
+from hum3dil_tf.experiments import experiment
+if __name__ == "__main__":
+    model = configs.ModelConfig.from_dict(json.loads(sys.argv[3]))
+    train = configs.TrainConfig(batch_size=4, epochs=1, steps_per_epoch=100_000)
+    runs = [(model, train, sys.argv[2] + "/a"), (model, train, sys.argv[2] + "/b")]
+    list(experiment.run_experiments(runs, sys.argv[1], jobs=2))
+"""
+
+
+def _workers_of(parent_pid):
+    """pids of the live (not zombie) multiprocessing workers whose parent is parent_pid."""
+    pids = []
+    for entry in os.listdir("/proc"):
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                state, ppid = f.read().rpartition(")")[2].split()[:2]
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                spawned = b"spawn_main" in f.read()
+        except (OSError, ValueError):  # not a process, or it ended meanwhile
+            continue
+        if spawned and int(ppid) == parent_pid and state != "Z":
+            pids.append(int(entry))
+    return pids
+
+
+def _alive(pid):
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rpartition(")")[2].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(experiment.max_jobs() < 2, reason="needs 2 CPUs and Linux to pin to")
+def test_side_by_side_experiments_end_when_their_command_is_killed(synthetic_data, tmp_path):
+    parent = subprocess.Popen([sys.executable, "-c", _LONG_JOBS, synthetic_data,
+                               str(tmp_path), json.dumps(tiny_model_config().to_dict())])
+    workers, deadline = [], time.monotonic() + 180
+    try:
+        while time.monotonic() < deadline and not (
+                len(workers) == 2 and all(os.path.exists(tmp_path / name / "config.json")
+                                          for name in "ab")):
+            assert parent.poll() is None, "the command ended before its workers trained"
+            workers = _workers_of(parent.pid)
+            time.sleep(0.5)
+        assert len(workers) == 2, "the two workers never started training"
+        parent.send_signal(signal.SIGKILL)
+        parent.wait()
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and any(map(_alive, workers)):
+            time.sleep(0.5)
+        assert not any(map(_alive, workers)), "a worker kept training after its command died"
+    finally:
+        parent.kill()
+        for pid in filter(_alive, workers):
+            os.kill(pid, signal.SIGKILL)
 
 
 @pytest.mark.skipif(experiment.max_jobs() < 2, reason="--jobs 2 needs 2 CPUs and Linux")

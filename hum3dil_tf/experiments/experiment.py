@@ -14,9 +14,11 @@ steps (docs/experiments.md, "Two runs at once").
 """
 
 import concurrent.futures
+import ctypes
 import json
 import multiprocessing
 import os
+import signal
 import time
 
 import keras
@@ -82,6 +84,7 @@ def run_experiments(experiments, data_dir, jobs=1, verbose=2):
     jobs == 1 trains them one after another in this process. jobs > 1 trains up to `jobs` at
     once in their own processes, process k pinned to every jobs-th CPU of this process from
     the k-th (Linux); their Keras logs are silenced, so each record is printed by the caller.
+    The processes end when this process does, however it ends (killed included).
     An error of one experiment is raised once the experiments already started have ended; those
     not started are cancelled (their folders stay as they were, a rerun resumes them).
     """
@@ -97,8 +100,8 @@ def run_experiments(experiments, data_dir, jobs=1, verbose=2):
     shares = context.Queue()
     for k in range(jobs):
         shares.put(cpus[k::jobs])
-    with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=context, initializer=_pin,
-                                                initargs=(shares,)) as executor:
+    with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=context, initializer=_start,
+                                                initargs=(shares, os.getpid())) as executor:
         futures = [executor.submit(run_experiment, model_config, train_config, data_dir,
                                    run_dir, 0)
                    for model_config, train_config, run_dir in experiments]
@@ -117,8 +120,26 @@ def max_jobs():
     return len(training.usable_cpus()) if hasattr(os, "sched_setaffinity") else 1
 
 
+def _start(shares, parent_pid):
+    """Worker initializer: _end_with(parent_pid), then _pin(shares)."""
+    _end_with(parent_pid)
+    _pin(shares)
+
+
+def _end_with(parent_pid):
+    """This process gets SIGTERM when parent_pid ends (Linux): a killed `--jobs` command
+    would otherwise leave its workers training for hours. By hand through ctypes: Python has
+    no binding for prctl(PR_SET_PDEATHSIG), and the one PyPI package for it is not worth a
+    dependency for one call."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.prctl(1, signal.SIGTERM) != 0:  # 1: PR_SET_PDEATHSIG
+        raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG) failed")
+    if os.getppid() != parent_pid:  # the parent ended before the call above
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
 def _pin(shares):
-    """Worker initializer: pins every thread of this process to the next share of CPUs.
+    """Pins every thread of this process to the next share of CPUs (shares: a queue).
 
     Runs before the worker's first TensorFlow op, so TensorFlow sizes its thread pools (at
     its first op, from the CPUs the process may use) to the share. Each thread is pinned, as
