@@ -210,28 +210,35 @@ if __name__ == "__main__":
 """
 
 
-def _workers_of(parent_pid):
-    """pids of the live (not zombie) multiprocessing workers whose parent is parent_pid."""
-    pids = []
-    for entry in os.listdir("/proc"):
-        try:
-            with open(f"/proc/{entry}/stat") as f:
-                state, ppid = f.read().rpartition(")")[2].split()[:2]
-            with open(f"/proc/{entry}/cmdline", "rb") as f:
-                spawned = b"spawn_main" in f.read()
-        except (OSError, ValueError):  # not a process, or it ended meanwhile
-            continue
-        if spawned and int(ppid) == parent_pid and state != "Z":
-            pids.append(int(entry))
-    return pids
+def _state_and_parent(pid):
+    """(state letter, parent pid) of a process from /proc, or None when there is none."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            state, ppid = f.read().rpartition(")")[2].split()[:2]
+    except (OSError, ValueError):  # not a process, or it ended meanwhile
+        return None
+    return state, int(ppid)
 
 
 def _alive(pid):
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rpartition(")")[2].split()[0] != "Z"
-    except OSError:
-        return False
+    """The process exists and is not a zombie."""
+    found = _state_and_parent(pid)
+    return found is not None and found[0] != "Z"
+
+
+def _workers_of(parent_pid):
+    """pids of the live multiprocessing workers whose parent is parent_pid."""
+    pids = []
+    for entry in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                spawned = b"spawn_main" in f.read()
+        except OSError:
+            continue
+        state, ppid = _state_and_parent(entry) or ("Z", None)  # None: it ended meanwhile
+        if spawned and ppid == parent_pid and state != "Z":
+            pids.append(int(entry))
+    return pids
 
 
 @pytest.mark.skipif(experiment.max_jobs() < 2, reason="needs 2 CPUs and Linux to pin to")

@@ -26,14 +26,24 @@ def dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("synthetic")
     info = generator.generate_dataset(str(root), NUM, SEED, workers=1, config=CONFIG,
                                       progress=False)
-    examples = {split: [{k: v.numpy() for k, v in schema.parse_example(r).items()}
-                        for r in tf.data.TFRecordDataset(schema.split_files(str(root), split))]
-                for split in schema.SPLITS}
-    return root, info, examples
+    return root, info, _read(root)
+
+
+def _read(root):
+    """{split: [example as NumPy arrays]} of the dataset at root."""
+    return {split: [{k: v.numpy() for k, v in schema.parse_example(r).items()}
+                    for r in tf.data.TFRecordDataset(schema.split_files(str(root), split))]
+            for split in schema.SPLITS}
 
 
 def _all(examples):
     return [e for split in schema.SPLITS for e in examples[split]]
+
+
+def _distances_m(examples):
+    """[n] distance of each example's box centre from the TOP LiDAR (m, ground plane)."""
+    laser_xy = rig_lib.load_rig()["lasers"]["TOP"]["extrinsic"][:2, 3]
+    return np.array([np.linalg.norm(e["box/3d"][:2] - laser_xy) for e in _all(examples)])
 
 
 def _files(root):
@@ -154,8 +164,7 @@ def test_mean_points_fall_with_distance():
 
 def test_points_fall_with_distance_in_the_dataset(dataset):
     _, _, examples = dataset
-    laser_xy = rig_lib.load_rig()["lasers"]["TOP"]["extrinsic"][:2, 3]
-    distance = np.array([np.linalg.norm(e["box/3d"][:2] - laser_xy) for e in _all(examples)])
+    distance = _distances_m(examples)
     count = np.array([len(e["lidar/points"]) for e in _all(examples)])
     near = distance < np.median(distance)
     assert count[near].mean() > 2 * count[~near].mean()
@@ -287,11 +296,8 @@ def test_cli_and_show(tmp_path):
               "--min-distance-m", "30", "--mean-distance-m", "35", "--max-distance-m", "40",
               "--no-progress"])
     assert schema.read_dataset_info(str(far))["config"]["min_distance_m"] == 30.0
-    laser_xy = rig_lib.load_rig()["lasers"]["TOP"]["extrinsic"][:2, 3]
-    far_m = [np.linalg.norm(schema.parse_example(r)["box/3d"].numpy()[:2] - laser_xy)
-             for split in schema.SPLITS
-             for r in tf.data.TFRecordDataset(schema.split_files(str(far), split))]
-    assert len(far_m) == 4 and min(far_m) >= 29.5 and max(far_m) <= 40.5
+    far_m = _distances_m(_read(far))
+    assert len(far_m) == 4 and far_m.min() >= 29.5 and far_m.max() <= 40.5
     png = tmp_path / "samples.png"
     show.main([str(out), "--split", "train", "--n", "2", "--out", str(png)])
     assert png.stat().st_size > 10_000
