@@ -1,0 +1,113 @@
+"""The model card of a shipped model, written from its metrics.json record
+(hum3dil_tf.pretrained.make): `python -m hum3dil_tf.model_card DIR` rewrites DIR/MODEL_CARD.md
+from DIR/metrics.json."""
+
+import json
+import os
+import sys
+
+CARD_FILE = "MODEL_CARD.md"
+_ROWS = (("MPJPE 3D (cm)", "mpjpe_3d_cm"), ("MPJPE 2D (px)", "mpjpe_2d_px"),
+         ("PEM 3D (cm)", "pem_3d_cm"), ("OKS AP 3D", "oks_ap_3d"))
+
+
+def _number(value):
+    return "n/a" if value is None else f"{value:.3f}" if abs(value) < 1 else f"{value:.2f}"
+
+
+def metrics_table(test):
+    """Markdown table: the test metrics of the model beside the mean-pose baseline."""
+    model, baseline = test["model"], test["mean_pose"]
+    lines = ["| test metric | this model | mean training pose |", "|---|---|---|"]
+    for label, key in _ROWS:
+        lines.append(f"| {label} | {_number(model[key])} | {_number(baseline[key])} |")
+    for kind in ("3d", "2d"):
+        for threshold in model[f"pck_{kind}"]:
+            lines.append(f"| PCK {kind.upper()} @ {threshold} | "
+                         f"{_number(model[f'pck_{kind}'][threshold])} | "
+                         f"{_number(baseline[f'pck_{kind}'][threshold])} |")
+    lines.append(f"| examples / labelled 3D joints / labelled 2D joints | "
+                 f"{model['num_examples']} / {model['num_joints_3d']} / "
+                 f"{model['num_joints_2d']} | the same |")
+    return "\n".join(lines)
+
+
+def _counts(counts):
+    """'train 16,000 examples (1,000 with 3D labels), val 2,000, test 2,000' from dataset.json's
+    counts."""
+    parts = [f"{split} {kinds['examples']:,}" for split, kinds in counts.items()]
+    train = counts.get("train")
+    if train:
+        parts[list(counts).index("train")] += (f" ({train['with_3d']:,} with 3D labels, "
+                                               f"{train['with_2d']:,} with 2D labels)")
+    return "examples: " + ", ".join(parts)
+
+
+def render(record):
+    """The card's Markdown text."""
+    p, test = record["provenance"], record["test"]
+    ratio = test["model"]["mpjpe_3d_cm"] / test["mean_pose"]["mpjpe_3d_cm"]
+    return f"""# hum3dil-synthetic
+
+HUM3DIL, the `small` preset ({p['parameters']:,} parameters), trained on synthetic WOD-like
+pedestrians only. It predicts the 14 3D keypoints of a pedestrian from one camera crop and
+the LiDAR points in its 3D box.
+
+## What it is not
+
+**It was never trained on real sensor data.** Its images and points come from this
+project's generator: ray-cast people, scenes and a simulated Waymo rig. Expect it to fail on
+real camera images and real LiDAR until it is fine-tuned on real data
+(`python train.py --init-from {p['out']}/hum3dil-synthetic.keras --preset small
+--data YOUR_DATA`). It is shipped to try the tools at once, and as a starting
+point, not as a pose estimator for the road. No Waymo Open Dataset data was used (its licence
+does not allow shipping weights trained on it).
+
+## Files
+
+- `1/`: the SavedModel, signature `serving_default` (docs/serving.md); TF Serving serves
+  this folder as shipped.
+- `hum3dil-synthetic.keras`: the same weights, no optimizer state, for `eval.py
+  --checkpoint`, `train.py --init-from` and `hum3dil_tf.predict.Predictor`.
+- `metrics.json`: the figures below and how they were made, as JSON.
+
+## How it was made
+
+One command from a fresh clone, all seeds fixed: `{p['made_by']}`. It runs:
+
+1. data: `{p['data']}` ({_counts(p['data_counts'])});
+2. training: `{p['train']}` (best validation epoch: {p['best_epoch']});
+3. evaluation: `{p['evaluate']}`, and `python eval.py --baseline --split test --data DATA`;
+4. export of the best checkpoint as `1/` and the `.keras` file.
+
+Commit {p['commit']}; {p['machine']}; {p['started_utc']} to {p['finished_utc']} UTC;
+Keras {p['keras']}.
+
+## Test metrics (synthetic test split)
+
+Waymo's keypoint metrics (docs/conventions.md), on the test split of the data above; the
+baseline is the mean training pose placed in each box. The model's MPJPE 3D is {ratio:.2f} x
+the baseline's.
+
+{metrics_table(test)}
+"""
+
+
+def write(model_dir, record):
+    """Writes model_dir/MODEL_CARD.md from record; returns its path."""
+    path = os.path.join(model_dir, CARD_FILE)
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(render(record))
+    return path
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) != 1:
+        sys.exit("usage: python -m hum3dil_tf.model_card DIR (a folder with metrics.json)")
+    with open(os.path.join(argv[0], "metrics.json"), encoding="utf-8") as f:
+        print(write(argv[0], json.load(f)))
+
+
+if __name__ == "__main__":
+    main()
