@@ -3,18 +3,22 @@
 A bad flag, or data or a run folder that cannot be used, ends it with one line and status 2.
 """
 
-import argparse
-import os
-import time
+from hum3dil_tf.quiet import add_verbose_flag, quiet_start
 
-from hum3dil_tf import cli, training
-from hum3dil_tf import config as configs
-from hum3dil_tf.data import schema
-from hum3dil_tf.data.synthetic.generator import GenerationError
-from hum3dil_tf.run import RunError
+quiet_start(__name__)
+
+import argparse  # noqa: E402
+import os  # noqa: E402
+import time  # noqa: E402
+
+from hum3dil_tf import cli, training  # noqa: E402
+from hum3dil_tf import config as configs  # noqa: E402
+from hum3dil_tf.data import schema  # noqa: E402
+from hum3dil_tf.data.synthetic.generator import GenerationError  # noqa: E402
+from hum3dil_tf.run import RunError  # noqa: E402
 
 USER_ERRORS = (FileNotFoundError, FileExistsError, schema.DatasetError, RunError,
-               GenerationError)
+               GenerationError, training.InitError)
 
 
 def make_parser():
@@ -27,6 +31,10 @@ def make_parser():
     parser.add_argument("--out", type=cli.folder_to_write, help="run folder (default: runs/<time>)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --out from its last checkpoint")
+    parser.add_argument("--init-from", type=cli.existing_file, metavar="PATH",
+                        help="start from the weights of this .keras file (e.g. the shipped "
+                             "saved_models/hum3dil-synthetic/hum3dil-synthetic.keras); no "
+                             "optimizer state; its network must be --preset's")
     parser.add_argument("--strict", action="store_true",
                         help="stop when a record of train or val is damaged or missing")
     parser.add_argument("--strategy", choices=training.STRATEGIES, default="default",
@@ -41,6 +49,9 @@ def make_parser():
 def parse_args(parser, argv=None):
     """(args, ModelConfig, TrainConfig); a bad flag ends the CLI naming it."""
     args = parser.parse_args(argv)
+    if args.resume and args.init_from:
+        parser.error("argument --init-from: not with --resume (a resumed run continues from "
+                     "its own checkpoint)")
     if args.resume and not args.out:
         parser.error("argument --resume: needs --out, the run folder to continue")
     if args.strategy == "multi_worker":
@@ -66,7 +77,8 @@ def main(argv=None):
         data_dir = args.data or training.ensure_default_data(
             num_examples=args.synthetic_examples, seed=args.seed)
         training.train(model_config, train_config, data_dir, out, resume=args.resume,
-                       strategy_name=args.strategy, strict=args.strict)
+                       strategy_name=args.strategy, strict=args.strict,
+                       init_from=args.init_from)
     except USER_ERRORS as error:
         cli.exit_with_error(parser, error)
     print(f"run folder: {out}")

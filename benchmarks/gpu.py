@@ -1,4 +1,4 @@
-"""GPU figures (issue 15, part 5): inference latency and throughput per runtime and precision,
+"""GPU figures: inference latency and throughput per runtime and precision,
 and training examples/s, for the paper and small presets, in one run that writes its JSON.
 
 python -m benchmarks.gpu [--json PATH] [--presets paper small] [--repeats 30]
@@ -25,20 +25,24 @@ RTX 2080), its batch-256 throughput against 2,000 pedestrians/s; `goals` holds t
 runtime's figures and whether each goal is met.
 """
 
-import argparse
-import os
-import tempfile
+from hum3dil_tf.quiet import add_verbose_flag, quiet_start
 
-import numpy as np
-import onnxruntime
-import tensorflow as tf
+quiet_start(__name__)
 
-from benchmarks import common, inference
-from hum3dil_tf import export, losses, training
-from hum3dil_tf.config import PRECISIONS, TrainConfig, get_preset
-from hum3dil_tf.keypoints import NUM_JOINTS
-from hum3dil_tf.model import build_model, with_precision
-from hum3dil_tf.serve import signature
+import argparse  # noqa: E402
+import os  # noqa: E402
+import tempfile  # noqa: E402
+
+import numpy as np  # noqa: E402
+import onnxruntime  # noqa: E402
+import tensorflow as tf  # noqa: E402
+
+from benchmarks import common, inference  # noqa: E402
+from hum3dil_tf import export, losses, training  # noqa: E402
+from hum3dil_tf.config import PRECISIONS, TrainConfig, get_preset  # noqa: E402
+from hum3dil_tf.keypoints import NUM_JOINTS  # noqa: E402
+from hum3dil_tf.model import build_model, with_precision  # noqa: E402
+from hum3dil_tf.serve import signature  # noqa: E402
 
 LATENCY_BATCHES = (1, 32)
 THROUGHPUT_BATCH = 256

@@ -43,22 +43,26 @@ computation (keras with the point tokens padded to max_points); keras and xla ar
 padded. `speedup_384_vs_1024` is the serving path's (saved_model).
 """
 
-import argparse
-import os
-import tempfile
+from hum3dil_tf.quiet import add_verbose_flag, quiet_start
 
-import numpy as np
-import onnxruntime
-import tensorflow as tf
+quiet_start(__name__)
 
-from benchmarks import common
-from hum3dil_tf import export
-from hum3dil_tf.model import with_precision
-from hum3dil_tf.serve import signature
-from hum3dil_tf.serve.rows import stack_rows
-from hum3dil_tf.serve.testing import rig_rows
-from hum3dil_tf.config import get_preset
-from hum3dil_tf.model import build_model
+import argparse  # noqa: E402
+import os  # noqa: E402
+import tempfile  # noqa: E402
+
+import numpy as np  # noqa: E402
+import onnxruntime  # noqa: E402
+import tensorflow as tf  # noqa: E402
+
+from benchmarks import common  # noqa: E402
+from hum3dil_tf import export  # noqa: E402
+from hum3dil_tf.model import with_precision  # noqa: E402
+from hum3dil_tf.serve import signature  # noqa: E402
+from hum3dil_tf.serve.rows import stack_rows  # noqa: E402
+from hum3dil_tf.serve.testing import rig_rows  # noqa: E402
+from hum3dil_tf.config import get_preset  # noqa: E402
+from hum3dil_tf.model import build_model  # noqa: E402
 
 RUNTIMES = ("keras", "xla", "saved_model", "onnxruntime")
 PADDED = "xla_padded"  # xla with max_points point tokens, whatever the point count

@@ -11,15 +11,19 @@ is the rate that many otherwise idle cores reach. Distance is the horizontal dis
 TOP LiDAR to the 3D box centre.
 """
 
-import argparse
-import time
+from hum3dil_tf.quiet import add_verbose_flag, quiet_start
 
-import numpy as np
+quiet_start(__name__)
 
-from hum3dil_tf import rig as rig_lib
-from hum3dil_tf.data import schema
-from hum3dil_tf.data.synthetic import generator
-from hum3dil_tf.json_file import write_json
+import argparse  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from hum3dil_tf import rig as rig_lib  # noqa: E402
+from hum3dil_tf.data import schema  # noqa: E402
+from hum3dil_tf.data.synthetic import generator  # noqa: E402
+from hum3dil_tf.json_file import write_json  # noqa: E402
 
 DISTANCE_BINS_M = (2, 5, 10, 15, 20, 30, 45)
 

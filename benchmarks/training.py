@@ -35,20 +35,26 @@ with the other jobs, CPU time hardly (cpu_time_speedup_vs_float32_padded, the be
 configuration's speedup in CPU time per step).
 
 Data: --data, by default DEFAULT_DATA when it holds a dataset (dataset.json), else
-GENERATED_EXAMPLES synthetic examples generated into a temporary folder.
+GENERATED_EXAMPLES synthetic examples generated into a temporary folder. The figures of
+docs/benchmarks.md ran on `python -m hum3dil_tf.data.synthetic --out data/bench --num 2000
+--seed 0`.
 """
 
-import argparse
-import functools
-import multiprocessing
-import os
-import resource
-import tempfile
-import time
+from hum3dil_tf.quiet import add_verbose_flag, quiet_start
 
-from benchmarks import common
+quiet_start(__name__)
 
-DEFAULT_DATA = "/work/data_bench"
+import argparse  # noqa: E402
+import functools  # noqa: E402
+import multiprocessing  # noqa: E402
+import os  # noqa: E402
+import resource  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+
+from benchmarks import common  # noqa: E402
+
+DEFAULT_DATA = os.path.join("data", "bench")  # relative to the working folder
 GENERATED_EXAMPLES = 200
 PRESETS = ("small", "paper")
 PRECISIONS = ("float32", "mixed_bfloat16")  # TrainConfig.precision values

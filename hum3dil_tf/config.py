@@ -173,12 +173,14 @@ class TrainConfig(_JsonConfig):
 # paper's 3,229,696, head 771); PointNet and PointNet++ are Qi et al.'s classification networks
 # (1.19x and 1.39x the Transformer's parameters).
 # "small", for CPU runs: the same topology scaled down. The U-Net has half the paper's widths
-# (the same multiply-adds per example as the plain U-Net the preset had before, 49 MFLOP at
-# 64 x 32 px). The PointNets are Qi's per-point widths halved, ending at 64 wide so that the
-# Dense to 14 joint features of 64 stays small (0.94x and 1.44x the Transformer's parameters);
-# PointNet++ keeps Qi's centroid fractions of the points (1/2, then 1/8).
+# (521,312 parameters). The PointNets are Qi's per-point widths halved, ending at 64 wide so
+# that the Dense to 14 joint features of 64 stays small (0.94x and 1.44x the Transformer's
+# parameters); PointNet++ keeps Qi's centroid fractions of the points (1/2, then 1/8).
 # "small" uses fourier_sigma 1 instead of the paper's 10: on our synthetic data, with points in
-# metres, it reached a lower validation MPJPE within the same 450 CPU steps (13.7 vs 15.1 cm).
+# box-frame metres, it was the best of 0.3, 1, 3 and 10 at 600 steps (val MPJPE 11.93 cm
+# against 12.45 and 14.08 for 0.3 and 3; 13.08 against 14.79 for 10 in an earlier run at
+# learning rate 1e-3: docs/experiments.md, "Schedules and RFF σ at 600 steps" and "Learning
+# that starts at once").
 # Its D_p is 64 (32 frequencies), not 32: at 600 steps the test MPJPE over three seeds fell
 # from 11.57 to 10.63 cm for +0.4 % parameters (docs/experiments.md, "What a seed moves").
 PRESETS = {

@@ -15,7 +15,7 @@ ONNX: tf2onnx at opset ONNX_OPSET, with two handlers of our own (ONNX_HANDLERS: 
 ONNX lacks, and tf.where as ONNX Where). The ONNX graph keeps the preprocessing but not the
 input checks (tf2onnx drops assertions), so an ONNX Runtime caller must send valid inputs.
 
-Reduced precision (issue 15), each checked against float32 on the same requests
+Reduced precision, each checked against float32 on the same requests
 (precision_change, precision_failures): a SavedModel computed in bfloat16 (precision
 "mixed_bfloat16": hum3dil_tf.model.HUM3DIL's policy, the geometry and outputs float32), and
 an int8 ONNX file `<version>.int8.onnx` beside the float32 one (quantize_onnx: ONNX Runtime's
@@ -46,10 +46,11 @@ ONNX_OPSET = 18  # the first with ScatterND(reduction=min), the depth map's scat
 # so a few rounding differences already exceed 1e-4 there.
 ONNX_TOLERANCE = {"keypoints_3d": 1e-4, "keypoints_2d": 1e-3, "keypoints_2d_valid": 0}
 # A reduced-precision variant may move the MPJPE of labelled check examples by at most this
-# from float32's (issue 15), and its joints by at most SHIFT_TOLERANCE on average (labelled or
-# not). On the trained small preset bfloat16 moves them 0.33 cm and 0.49 px on average, int8
-# 0.60 cm and 0.82 px (docs/benchmarks.md); int8 in the tests' networks of 4 to 16 channels
-# 1.5 cm; a broken variant (int8 with 8-bit ranges on a CPU without VNNI) 3.5 cm and 5 px.
+# from float32's, and its joints by at most SHIFT_TOLERANCE on average (labelled or
+# not). On a trained small preset bfloat16 moved them 0.36 cm and 0.54 px on average, int8
+# 0.27 cm and 0.40 px (docs/benchmarks.md, "Reduced precision"); int8 in the tests' networks
+# of 4 to 16 channels 1.5 cm; a broken variant (int8 with 8-bit ranges on a CPU without
+# VNNI) 3.5 cm and 5 px.
 PRECISION_TOLERANCE = {"mpjpe_3d_cm": 0.1, "mpjpe_2d_px": 0.5}
 SHIFT_TOLERANCE = {"mean_shift_3d_cm": 2.0, "mean_shift_2d_px": 4.0}
 QUANTIZATIONS = ("int8",)

@@ -337,3 +337,83 @@ def error_heatmaps(path, lambdas, fracs_3d, panels):
         axes.set_ylabel("λ (weight of the 2D loss)")
         axes.set_title(title)
     return _save(figure, path)
+
+
+FRAME_COLORS = ("tab:red", "tab:blue", "tab:orange", "tab:purple", "tab:cyan", "tab:olive",
+                "tab:pink", "tab:brown")
+# Edges of the corners of geometry_np.box_corners (corner 4x + 2y + z for signs x, y, z in
+# {0: -, 1: +}): along x, along y, along z.
+BOX_EDGES = ((0, 4), (1, 5), (2, 6), (3, 7), (0, 2), (1, 3), (4, 6), (5, 7), (0, 1), (2, 3),
+             (4, 5), (6, 7))
+
+
+def frame_overlay(path, image, boxes, true_2d=None):
+    """Every box of one frame drawn on its full image: the projected 3D box, the predicted
+    skeleton and the box's id.
+
+    image: uint8 [H, W, 3]. boxes: one dict a box with `id`, `corners_uv_px` [8, 2] (the
+    projected corners of frames.boxes.box_corners, or None when the box is behind the camera),
+    `keypoints_2d` [14, 2] (px, laser order) and `keypoints_2d_valid` [14], both None for a box
+    without a prediction, and `note` (shown under the id, e.g. why it was skipped).
+    true_2d: optional {id: [14, 2]} label skeletons, drawn thin in TRUE_COLOR.
+    """
+    height, width = np.shape(image)[:2]
+    figure = Figure(figsize=(min(width / DPI, 19.2), min(height / DPI, 19.2) * 1.0),
+                    layout="constrained")
+    axes = figure.add_subplot()
+    axes.imshow(image)
+    for k, box in enumerate(boxes):
+        color = FRAME_COLORS[k % len(FRAME_COLORS)]
+        corners = box.get("corners_uv_px")
+        if corners is not None:
+            corners = np.asarray(corners)
+            for a, b in BOX_EDGES:
+                axes.plot(*corners[[a, b]].T, color=color, linewidth=0.8, alpha=0.6)
+            anchor = corners.min(axis=0)
+            axes.text(anchor[0], anchor[1] - 4, box["id"] + (f"\n{box['note']}" if box.get(
+                "note") else ""), color="white", fontsize=7, va="bottom",
+                bbox={"facecolor": color, "alpha": 0.7, "pad": 1, "linewidth": 0})
+        if true_2d is not None and box["id"] in true_2d:
+            _skeleton_2d(axes, np.asarray(true_2d[box["id"]]), np.ones(keypoints.NUM_JOINTS,
+                         bool), TRUE_COLOR, 1.0)
+        if box.get("keypoints_2d") is not None:
+            _skeleton_2d(axes, np.asarray(box["keypoints_2d"]),
+                         np.asarray(box["keypoints_2d_valid"], bool), color, 2.0)
+    axes.set_xlim(-0.5, width - 0.5)
+    axes.set_ylim(height - 0.5, -0.5)
+    axes.set_axis_off()
+    return _save(figure, path)
+
+
+def _skeleton_2d(axes, uv_px, valid, color, linewidth):
+    for a, b in keypoints.SKELETON_EDGES:
+        if valid[a] and valid[b]:
+            axes.plot(*uv_px[[a, b]].T, color=color, linewidth=linewidth)
+    axes.scatter(*uv_px[valid].T, color=color, s=4 * linewidth)
+
+
+def box_view(path, points_box_m, pred_box_m, true_box_m=None, title=""):
+    """One box in 3D, in its own frame (x forward, z up, m): its LiDAR points coloured by
+    height and the predicted skeleton (PRED_COLOR, dashed), beside the label when given
+    (TRUE_COLOR). points_box_m [P, 3]; pred_box_m, true_box_m [14, 3]."""
+    figure = Figure(figsize=(4.0, 4.4), layout="constrained")
+    axes = figure.add_subplot(projection="3d")
+    points = np.asarray(points_box_m, np.float64).reshape(-1, 3)
+    axes.scatter(*points.T, c=points[:, 2], cmap="viridis", s=3, alpha=0.6, depthshade=False)
+    present = np.ones(keypoints.NUM_JOINTS, bool)
+    if true_box_m is not None:
+        _draw_skeleton(axes, np.asarray(true_box_m), present, TRUE_COLOR, "-", "label")
+    _draw_skeleton(axes, np.asarray(pred_box_m), present, PRED_COLOR, "--", "prediction")
+    shown = np.concatenate([points, np.asarray(pred_box_m).reshape(-1, 3)])
+    centre = (shown.max(axis=0) + shown.min(axis=0)) / 2
+    half = max((shown.max(axis=0) - shown.min(axis=0)).max() / 2, 0.3) * 1.05
+    axes.set(xlim=(centre[0] - half, centre[0] + half), ylim=(centre[1] - half, centre[1] + half),
+             zlim=(centre[2] - half, centre[2] + half))
+    axes.set_box_aspect((1, 1, 1))
+    axes.view_init(elev=12, azim=-150)
+    axes.tick_params(labelsize=6, pad=0)
+    for name in "xyz":
+        getattr(axes, f"set_{name}label")(f"{name} (m)", fontsize=8, labelpad=-4)
+    axes.set_title(title, fontsize=9)
+    axes.legend(loc="upper left", fontsize=7)
+    return _save(figure, path)

@@ -31,7 +31,7 @@ from hum3dil_tf import losses, plots, schedules
 from hum3dil_tf.data import pipeline, schema, statistics
 from hum3dil_tf.model import build_model
 from hum3dil_tf.run import DEFAULT_RUNS_DIR  # noqa: F401  (train.py, experiments)
-from hum3dil_tf.run import MONITOR, Run, atomic_write
+from hum3dil_tf.run import MONITOR, Run, RunError, atomic_write, load_model
 
 EPOCH_SEED_STRIDE = 1000003  # the data of epoch e is drawn with seed * stride + e
 COUNTED_SPLITS = ("train", "val")
@@ -198,14 +198,45 @@ def check_data(data_dir, train_config, strict=False):
     return counts
 
 
+class InitError(ValueError):
+    """A --init-from model file that cannot start this run: missing, not a HUM3DIL .keras
+    file, or of another network."""
+
+
+# ModelConfig fields a file's weights may differ in: the seed only draws the Fourier
+# features' B, which is a weight and so comes from the file too.
+INIT_IGNORED_FIELDS = ("seed",)
+
+
+def init_weights_from(model, path):
+    """Sets every weight of model (a built HUM3DIL; the pose prior and the Fourier features'
+    B included) to those of the .keras file at path; no optimizer state is read. Raises
+    InitError naming each ModelConfig field in which the file's network differs."""
+    try:
+        source = load_model(path)
+    except (FileNotFoundError, RunError) as error:
+        raise InitError(f"--init-from: {error}") from error
+    mine, theirs = model.config.to_dict(), source.config.to_dict()
+    differences = [f"{name} {mine[name]} (the file's: {theirs[name]})" for name in mine
+                   if name not in INIT_IGNORED_FIELDS and mine[name] != theirs[name]]
+    if differences:
+        raise InitError(f"--init-from {path}: the file's network differs from this run's in "
+                        f"{'; '.join(differences)}; train with the file's preset (--preset) "
+                        "or start without --init-from")
+    model.set_weights(source.get_weights())
+
+
 def train(model_config, train_config, data_dir, run_dir, resume=False, strategy_name="default",
-          strict=False, verbose="auto"):
+          strict=False, verbose="auto", init_from=None):
     """Trains into the run folder run_dir (module docstring); returns the history.csv rows.
 
     Raises, before writing anything: FileNotFoundError or schema.DatasetError for data that
     cannot train train_config (check_data; strict: any damaged record); FileExistsError when
     run_dir holds a run and resume is False; RunError when resume is True and run_dir holds no
     run or one with other settings (Run.check_resume).
+
+    init_from: a .keras file whose weights start a new run (init_weights_from; InitError when
+    its network differs); a resumed run continues from its own checkpoint instead.
 
     strategy_name: one of STRATEGIES. Under "multi_worker" every worker of the cluster runs
     this with the same arguments and data_dir and run_dir on storage that each of them reads
@@ -215,6 +246,8 @@ def train(model_config, train_config, data_dir, run_dir, resume=False, strategy_
     strategy = make_strategy(strategy_name)  # first: before any TensorFlow op
     run = Run(run_dir)
     config = Run.config(model_config, train_config, data_dir, strategy_name)
+    if init_from:
+        config["init_from"] = os.path.abspath(init_from)
     if resume:
         run.check_resume(config)
     elif run.exists() or run.checkpoints():
@@ -232,6 +265,8 @@ def train(model_config, train_config, data_dir, run_dir, resume=False, strategy_
             model = build_model(model_config, dtype=train_config.precision)
             # The untrained model predicts the mean training pose (layers.JointHead).
             model.set_pose_prior(statistics.mean_pose_box_m(data_dir, "train"))
+            if init_from:
+                init_weights_from(model, init_from)  # the file's pose prior replaces it
             model.compile(optimizer=make_optimizer(train_config, steps),
                           loss=losses.HUM3DILLoss(train_config.lambda_2d))
     history = [row for row in run.read_history() if row["epoch"] < start_epoch]

@@ -1,4 +1,4 @@
-"""Reduced precision (issue 15): TrainConfig.precision "mixed_bfloat16" (the flag, which
+"""Reduced precision: TrainConfig.precision "mixed_bfloat16" (the flag, which
 layers compute in which dtype, a mixed-precision run's checkpoint) and the exports' bfloat16
 SavedModel and int8 ONNX variants, each against float32 on the same weights."""
 
@@ -98,7 +98,8 @@ def spread_checkpoint(tmp_path_factory):
 
 def test_bf16_predictions_follow_float32_on_the_same_weights(spread_checkpoint, synthetic_data):
     """Joints 0.5 cm and 1 px from float32's on average (bfloat16's 8 significant bits on
-    features of a ~20 cm spread); the test MPJPE within the issue's 0.1 cm and 0.5 px."""
+    features of a ~20 cm spread); the test MPJPE within export's
+    PRECISION_TOLERANCE of 0.1 cm and 0.5 px."""
     model = load_model(spread_checkpoint)
     float32, bf16 = (evaluation.predict_split(with_precision(model, precision), synthetic_data,
                                               "test") for precision in ("float32", BF16))
