@@ -4,13 +4,17 @@ A bad flag, or data, a run or a model file that cannot be used, ends it with one
 status 2.
 """
 
-import argparse
+from hum3dil_tf.quiet import add_verbose_flag, quiet_start
 
-from hum3dil_tf import cli, evaluation, report, training
-from hum3dil_tf.config import PRESETS, get_preset
-from hum3dil_tf.data import pipeline, schema
-from hum3dil_tf.json_file import write_json
-from hum3dil_tf.run import Run, RunError, load_model
+quiet_start(__name__)
+
+import argparse  # noqa: E402
+
+from hum3dil_tf import cli, evaluation, report, training  # noqa: E402
+from hum3dil_tf.config import PRESETS, get_preset  # noqa: E402
+from hum3dil_tf.data import pipeline, schema  # noqa: E402
+from hum3dil_tf.json_file import write_json  # noqa: E402
+from hum3dil_tf.run import Run, RunError, load_model  # noqa: E402
 
 BASELINE_PRESET = "small"
 USER_ERRORS = (FileNotFoundError, schema.DatasetError, RunError, evaluation.EvaluationError)
@@ -40,6 +44,7 @@ def make_parser():
                         help="write the metrics as one JSON object here")
     parser.add_argument("--predictions", type=cli.file_to_write(".npz"),
                         help="write per-example predictions (.npz) here")
+    add_verbose_flag(parser)
     return parser
 
 

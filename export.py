@@ -10,11 +10,15 @@ A user error (bad name or version, missing or unreadable checkpoint, existing ve
 one line and exits with status 2. See hum3dil_tf/export.py and docs/serving.md.
 """
 
-import argparse
-import json
-import sys
+from hum3dil_tf.quiet import add_verbose_flag, quiet_start
 
-from hum3dil_tf import export
+quiet_start(__name__)
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+
+from hum3dil_tf import export  # noqa: E402
 
 
 def main(argv=None):
@@ -43,6 +47,7 @@ def main(argv=None):
     parser.add_argument("--quantize", choices=export.QUANTIZATIONS,
                         help="with --onnx, also write <version>.int8.onnx (ONNX Runtime's "
                              "dynamic int8 quantisation)")
+    add_verbose_flag(parser)
     args = parser.parse_args(argv)
     if args.n < 1:
         parser.error(f"--n: expected at least 1 example, got {args.n}")

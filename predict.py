@@ -10,14 +10,18 @@ with one line and status 2; a box that cannot be predicted is reported and the o
 still predicted.
 """
 
-import argparse
-import os
+from hum3dil_tf.quiet import add_verbose_flag, quiet_start
 
-from hum3dil_tf import cli
-from hum3dil_tf.data import schema
-from hum3dil_tf.frames import FrameInputError
-from hum3dil_tf.frames.points import POINT_FORMATS
-from hum3dil_tf.predict import ModelFileError, Predictor, modes
+quiet_start(__name__)
+
+import argparse  # noqa: E402
+import os  # noqa: E402
+
+from hum3dil_tf import cli  # noqa: E402
+from hum3dil_tf.data import schema  # noqa: E402
+from hum3dil_tf.frames import FrameInputError  # noqa: E402
+from hum3dil_tf.frames.points import POINT_FORMATS  # noqa: E402
+from hum3dil_tf.predict import ModelFileError, Predictor, modes  # noqa: E402
 
 USER_ERRORS = (FileNotFoundError, FrameInputError, ModelFileError, schema.DatasetError)
 OWN_FRAME_FLAGS = ("image", "points", "calibration", "boxes")
@@ -46,6 +50,7 @@ def make_parser():
     mode.add_argument("--split", default="test", choices=schema.SPLITS)
     mode.add_argument("--n", type=cli.positive_int, default=8,
                       help="with --data: the first N examples")
+    add_verbose_flag(parser)
     return parser
 
 

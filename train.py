@@ -43,6 +43,7 @@ def make_parser():
     parser.add_argument("--synthetic-examples", type=cli.positive_int,
                         default=training.DEFAULT_SYNTHETIC_EXAMPLES,
                         help="size of the default synthetic dataset when it must be generated")
+    add_verbose_flag(parser)
     return parser
 
 

@@ -184,6 +184,7 @@ def main(argv=None):
     parser.add_argument("--allow-cpu", action="store_true",
                         help="measure even without a GPU (to try the script)")
     parser.add_argument("--json", help="also write the figures to this JSON file")
+    add_verbose_flag(parser)
     args = parser.parse_args(argv)
     gpus = tf.config.list_physical_devices("GPU")
     gpu = (tf.config.experimental.get_device_details(gpus[0]).get("device_name", gpus[0].name)

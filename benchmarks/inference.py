@@ -378,6 +378,7 @@ def main(argv=None):
     parser.add_argument("--bf16", choices=("auto", "on", "off"), default="auto",
                         help="time bfloat16: auto where the machine has it natively")
     parser.add_argument("--json", help="also write the figures to this JSON file")
+    add_verbose_flag(parser)
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="hum3dil-bench-") as work_dir:
         figures = run_benchmark(args.preset, args.batch, args.points, args.repeats,

@@ -77,6 +77,7 @@ def main(argv=None):
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", help="also write the figures to this JSON file")
+    add_verbose_flag(parser)
     args = parser.parse_args(argv)
     summary = summarize(*measure(args.num, args.workers, args.seed), args.workers)
     cpu_s = cpu_seconds_per_example(min(args.num, 100), args.seed)

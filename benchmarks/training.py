@@ -269,6 +269,7 @@ def main(argv=None):
                         help="timed pipeline batches (bucketed: whole windows of 16 are made "
                              "at once, so a multiple of 16)")
     parser.add_argument("--json", help="also write the figures to this JSON file")
+    add_verbose_flag(parser)
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="hum3dil-bench-") as work_dir:
         data_dir = args.data or default_data(work_dir)

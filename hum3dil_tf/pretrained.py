@@ -17,21 +17,25 @@ A killed run is continued by the same command (the data is kept, training resume
 last checkpoint).
 """
 
-import argparse
-import dataclasses
-import datetime
-import os
-import platform
-import subprocess
+from hum3dil_tf.quiet import add_verbose_flag, quiet_start
 
-import keras
+quiet_start(__name__)
 
-from hum3dil_tf import cli, evaluation, export, training
-from hum3dil_tf.config import TrainConfig, get_preset
-from hum3dil_tf.data import schema
-from hum3dil_tf.json_file import write_json
-from hum3dil_tf.model import build_model
-from hum3dil_tf.run import Run, load_model
+import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import datetime  # noqa: E402
+import os  # noqa: E402
+import platform  # noqa: E402
+import subprocess  # noqa: E402
+
+import keras  # noqa: E402
+
+from hum3dil_tf import cli, evaluation, export, training  # noqa: E402
+from hum3dil_tf.config import TrainConfig, get_preset  # noqa: E402
+from hum3dil_tf.data import schema  # noqa: E402
+from hum3dil_tf.json_file import write_json  # noqa: E402
+from hum3dil_tf.model import build_model  # noqa: E402
+from hum3dil_tf.run import Run, load_model  # noqa: E402
 
 NAME = "hum3dil-synthetic"
 DEFAULT_DIR = os.path.join("saved_models", NAME)
@@ -167,6 +171,7 @@ def main(argv=None):
                         help="folder of the shipped model (default: %(default)s)")
     parser.add_argument("--work", type=cli.folder_to_write, default=DEFAULT_WORK_DIR,
                         help="folder for the data and the run (default: %(default)s)")
+    add_verbose_flag(parser)
     args = parser.parse_args(argv)
     make(args.out, args.work)
 

@@ -24,12 +24,16 @@ box frame, that the head's output is added to).
                                       null}}, the same numbers per component, plus "total"
 """
 
-import argparse
-import dataclasses
-import json
+from hum3dil_tf.quiet import add_verbose_flag, quiet_start
 
-from hum3dil_tf.config import BACKBONES, PRESETS, get_preset
-from hum3dil_tf.model import build_model
+quiet_start(__name__)
+
+import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import json  # noqa: E402
+
+from hum3dil_tf.config import BACKBONES, PRESETS, get_preset  # noqa: E402
+from hum3dil_tf.model import build_model  # noqa: E402
 
 # Zanfir et al., CoRL 2022: parameters of the full model.
 PAPER_PARAMS = {"unet": 2_095_392, "transformer": 3_229_696, "head": 771, "total": 5_325_859}
@@ -88,6 +92,7 @@ def main(argv=None):
     parser.add_argument("--backbone", choices=BACKBONES,
                         help="count this backbone instead of the preset's (Table 3 rows)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    add_verbose_flag(parser)
     args = parser.parse_args(argv)
     config = get_preset(args.preset)
     if args.backbone:

@@ -228,7 +228,8 @@ def test_wod_calibration_projects_like_hum3dil_camera():
                                                   wod_calibration(CAL))
     expected_uv_px, expected_depth_m = project_opencv(points, CAL)
     assert np.all(valid.numpy())
-    np.testing.assert_allclose(uv_px.numpy(), expected_uv_px, rtol=0, atol=1e-6)
+    # WOD's pixel coordinates put the image's corner at 0, OpenCV's the first pixel's centre.
+    np.testing.assert_allclose(uv_px.numpy(), expected_uv_px + 0.5, rtol=0, atol=1e-6)
     np.testing.assert_allclose(depth_m.numpy(), expected_depth_m, rtol=0, atol=1e-9)
 
 

@@ -4,6 +4,8 @@
 import dataclasses
 import json
 import os
+import subprocess
+import sys
 
 import keras
 import numpy as np
@@ -154,3 +156,21 @@ def test_train_cli_init_from_a_file_of_another_preset_is_one_line(tmp_path, caps
     with pytest.raises(SystemExit) as done:
         train_cli.main(["--init-from", path, "--resume", "--out", str(tmp_path / "run")])
     assert done.value.code == 2 and "not with --resume" in capsys.readouterr().err
+
+
+def test_demo_predicts_every_pedestrian_of_the_generated_frame_with_the_shipped_model(tmp_path):
+    out = tmp_path / "demo"
+    done = subprocess.run([sys.executable, "predict.py", "--demo", "--out", str(out)],
+                          cwd=REPOSITORY, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    frame_files = sorted(os.listdir(out / "frame"))
+    assert frame_files == ["boxes.json", "calibration.json", "image.png", "labels.json",
+                           "points.bin", "points.npy"]
+    with open(out / "predictions.json") as f:
+        predictions = json.load(f)["predictions"]
+    assert len(predictions) >= 3 and all(p["skipped"] is None for p in predictions)
+    for p in predictions:
+        assert os.path.getsize(out / f"box-{p['id']}.png") > 10000
+    error_cm = float(done.stdout.split("MPJPE 3D against the generated joints: ")[1].split()[0])
+    assert error_cm < 15.0, done.stdout
+    assert os.path.getsize(out / "overlay.png") > 100000

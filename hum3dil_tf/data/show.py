@@ -7,15 +7,19 @@ skeleton (filled: visible, hollow: occluded; red: the person's left, blue: right
 of the points and the 3D keypoints in the box frame, seen from the camera's side.
 """
 
-import argparse
-import math
+from hum3dil_tf.quiet import add_verbose_flag, quiet_start
 
-import numpy as np
-import tensorflow as tf
-from matplotlib.figure import Figure
+quiet_start(__name__)
 
-from hum3dil_tf import camera, geometry_np, keypoints
-from hum3dil_tf.data import schema
+import argparse  # noqa: E402
+import math  # noqa: E402
+
+import numpy as np  # noqa: E402
+import tensorflow as tf  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+from hum3dil_tf import camera, geometry_np, keypoints  # noqa: E402
+from hum3dil_tf.data import schema  # noqa: E402
 
 PANEL_IN = 1.9
 DPI = 90
@@ -125,6 +129,7 @@ def main(argv=None):
     parser.add_argument("--split", default="val", choices=schema.SPLITS)
     parser.add_argument("--n", type=int, default=16, help="number of examples")
     parser.add_argument("--out", default="samples.png", help="PNG to write")
+    add_verbose_flag(parser)
     args = parser.parse_args(argv)
     if args.n < 1:
         parser.error(f"--n: expected >= 1, got {args.n}")

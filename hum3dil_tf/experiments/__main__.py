@@ -9,17 +9,21 @@ The budget is a number of steps (--steps, deterministic) or minutes per variant 
 steps for every variant). Results go to --out (Markdown, JSON, PNG); run folders to --runs.
 """
 
-import argparse
-import dataclasses
-import os
-import sys
+from hum3dil_tf.quiet import add_verbose_flag, quiet_start
 
-from hum3dil_tf import cli, training
-from hum3dil_tf import config as configs
-from hum3dil_tf.data import schema
-from hum3dil_tf.evaluation import EvaluationError
-from hum3dil_tf.run import RunError
-from hum3dil_tf.experiments import ablations, experiment, sweep
+quiet_start(__name__)
+
+import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import os  # noqa: E402
+import sys  # noqa: E402
+
+from hum3dil_tf import cli, training  # noqa: E402
+from hum3dil_tf import config as configs  # noqa: E402
+from hum3dil_tf.data import schema  # noqa: E402
+from hum3dil_tf.evaluation import EvaluationError  # noqa: E402
+from hum3dil_tf.run import RunError  # noqa: E402
+from hum3dil_tf.experiments import ablations, experiment, sweep  # noqa: E402
 
 DEFAULT_OUT = os.path.join("docs", "experiments")
 DEFAULT_RUNS = os.path.join(training.DEFAULT_RUNS_DIR, "experiments")
@@ -105,10 +109,12 @@ def parse_args(argv=None):
     common.add_argument("--out", default=DEFAULT_OUT, help="folder for the result files")
     common.add_argument("--runs", help=f"folder for the run folders "
                                        f"(default {DEFAULT_RUNS}/<command>)")
+    add_verbose_flag(common)
 
     parser = argparse.ArgumentParser(prog="python -m hum3dil_tf.experiments",
                                      description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_verbose_flag(parser)
     commands = parser.add_subparsers(dest="command", required=True)
     ablation = commands.add_parser("ablations", parents=[common],
                                    help="the Table 3 variants beside the paper's numbers")

@@ -27,6 +27,7 @@ from hum3dil_tf import evaluation, losses, training
 from hum3dil_tf.data import pipeline
 from hum3dil_tf.json_file import write_json
 from hum3dil_tf.model import build_model
+from hum3dil_tf.quiet import quiet_worker
 from hum3dil_tf.run import ADDED_TRAIN_FIELDS, Run
 
 RECORD_FILE = "experiment.json"
@@ -121,9 +122,11 @@ def max_jobs():
 
 
 def _start(shares, parent_pid):
-    """Worker initializer: _end_with(parent_pid), then _pin(shares)."""
+    """Worker initializer: _end_with(parent_pid), _pin(shares), then quiet_worker (the
+    TensorFlow start-up lines hidden as in the quiet CLI that started it)."""
     _end_with(parent_pid)
     _pin(shares)
+    quiet_worker()
 
 
 def _end_with(parent_pid):

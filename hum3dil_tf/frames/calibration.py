@@ -17,6 +17,12 @@ A calibration file is JSON in one of two forms:
    `rolling_shutter_direction`. The points' frame is then WOD's vehicle frame. A rolling
    shutter is not modelled: every frame is taken as a global-shutter image.
 
+Pixel coordinates: OpenCV puts the centre of the top-left pixel at (0, 0); WOD and this
+project (hum3dil_tf.camera, the crops, the renderer) put the image's top-left corner there,
+so that pixel i spans [i, i + 1). The same camera therefore has c_u = cx + 0.5 and
+c_v = cy + 0.5 (WOD_FROM_OPENCV_PX); both forms are converted so, and project_opencv gives
+OpenCV's coordinates.
+
 Other keys are ignored. Every error is a one-line FrameInputError `SOURCE: FIELD: expected
 ..., got ...`.
 """
@@ -28,6 +34,7 @@ import numpy as np
 from hum3dil_tf.frames import FrameInputError, _load_json, _numbers, _shown
 from hum3dil_tf.json_file import write_json
 
+WOD_FROM_OPENCV_PX = 0.5  # WOD's pixel coordinates minus OpenCV's (module docstring)
 ORTHONORMAL_TOLERANCE = 1e-3  # max |R^T R - I| accepted for the rotation part of a transform
 GLOBAL_SHUTTER = 5  # WOD's rolling_shutter_direction of a global shutter
 ROLLING_SHUTTER_DIRECTIONS = (1, 2, 3, 4, 5)
@@ -183,7 +190,8 @@ def _from_wod(values, source):
         raise _error(f"{source}: rolling_shutter_direction", "1, 2, 3, 4 or 5",
                      _shown(direction))
     f_u, f_v, c_u, c_v = intrinsic[:4]
-    camera_matrix = np.array([[f_u, 0.0, c_u], [0.0, f_v, c_v], [0.0, 0.0, 1.0]])
+    cx, cy = c_u - WOD_FROM_OPENCV_PX, c_v - WOD_FROM_OPENCV_PX
+    camera_matrix = np.array([[f_u, 0.0, cx], [0.0, f_v, cy], [0.0, 0.0, 1.0]])
     # extrinsic: WOD camera -> vehicle (= the points' frame); its rigid inverse, then the axes.
     wodcamera_from_points = np.eye(4)
     wodcamera_from_points[:3, :3] = extrinsic[:3, :3].T
@@ -235,12 +243,12 @@ def write_calibration(path, cal):
 
 
 def wod_calibration(cal):
-    """cal in the names of hum3dil_tf.camera's calibration dict (docs: DESIGN §3).
+    """cal in the names of hum3dil_tf.camera's calibration dict (docs/conventions.md).
 
-    Returns `intrinsic` float64 [9] (f_u = fx, f_v = fy, c_u = cx, c_v = cy, k1, k2, p1, p2,
-    k3), `extrinsic` float64 [4, 4] (WOD camera frame -> points' frame, which then stands for
-    the vehicle frame), `width`, `height` (float, px) and `rolling_shutter_direction` 5
-    (global shutter).
+    Returns `intrinsic` float64 [9] (f_u = fx, f_v = fy, c_u = cx + 0.5, c_v = cy + 0.5 in
+    WOD's pixel coordinates (module docstring), k1, k2, p1, p2, k3), `extrinsic` float64
+    [4, 4] (WOD camera frame -> points' frame, which then stands for the vehicle frame),
+    `width`, `height` (float, px) and `rolling_shutter_direction` 5 (global shutter).
     """
     k = cal.camera_matrix
     opencv_from_points = cal.T_camera_from_points
@@ -248,7 +256,8 @@ def wod_calibration(cal):
     points_from_opencv[:3, :3] = opencv_from_points[:3, :3].T
     points_from_opencv[:3, 3] = -opencv_from_points[:3, :3].T @ opencv_from_points[:3, 3]
     return {
-        "intrinsic": np.concatenate([[k[0, 0], k[1, 1], k[0, 2], k[1, 2]], cal.dist_coeffs]),
+        "intrinsic": np.concatenate([[k[0, 0], k[1, 1], k[0, 2] + WOD_FROM_OPENCV_PX,
+                                      k[1, 2] + WOD_FROM_OPENCV_PX], cal.dist_coeffs]),
         "extrinsic": points_from_opencv @ T_OPENCV_FROM_WODCAMERA,
         "width": float(cal.image_size[0]),
         "height": float(cal.image_size[1]),

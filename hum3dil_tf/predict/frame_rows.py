@@ -24,7 +24,7 @@ from hum3dil_tf.camera import MAX_RADIAL_DISTORTION, MIN_RADIAL_DISTORTION
 from hum3dil_tf.data.wod.examples import ExampleOptions, crop_box
 from hum3dil_tf.frames import FrameInputError
 from hum3dil_tf.frames.boxes import box_corners, box_to_vehicle_array, points_in_box
-from hum3dil_tf.frames.calibration import project_opencv, wod_calibration
+from hum3dil_tf.frames.calibration import WOD_FROM_OPENCV_PX, project_opencv, wod_calibration
 from hum3dil_tf.serve import signature
 
 CROP_MARGIN = ExampleOptions.crop_margin
@@ -145,11 +145,14 @@ def projected_corners(box, calibration):
 
 
 def crop_of_box(box, calibration):
-    """The crop [4] (px) of box from its projected corners (module docstring), or Skipped."""
+    """The crop [4] (WOD's px, frames.calibration) of box from its projected corners (module
+    docstring), or Skipped."""
     corners_uv_px = projected_corners(box, calibration)
     if isinstance(corners_uv_px, Skipped):
         return corners_uv_px
-    box_2d = np.concatenate([corners_uv_px.min(axis=0), corners_uv_px.max(axis=0)])
+    # The crop in WOD's pixel coordinates, as the model and the image's array indices take it.
+    corners_wod_px = corners_uv_px + WOD_FROM_OPENCV_PX
+    box_2d = np.concatenate([corners_wod_px.min(axis=0), corners_wod_px.max(axis=0)])
     width, height = calibration.image_size
     crop = crop_box(box_2d, width, height, CROP_MARGIN)
     if crop is None:

@@ -142,7 +142,7 @@ def demo(predictor, out_dir, seed=0):
     files = synthetic_frame.write_frame(os.path.join(out_dir, "frame"), frame)
     with open(files["labels"], encoding="utf-8") as f:
         labels = {key: np.asarray(value["keypoints_3d"]) for key, value in json.load(f).items()}
-    predictions = own_frame(predictor, files["image"], files["points"], files["calibration"],
+    predictions = own_frame(predictor, files["image"], files["points_npy"], files["calibration"],
                             files["boxes"], out_dir, labels)
     done = [p for p in predictions if not p.skipped]
     error_cm = None

@@ -12,18 +12,22 @@ A server that cannot be reached, does not answer within `--timeout-s`, refuses a
 answers something else than TF Serving's JSON ends the client with a one-line error (status 1).
 """
 
-import argparse
-import json
-import sys
-import urllib.error
-import urllib.request
+from hum3dil_tf.quiet import add_verbose_flag, quiet_start
 
-import numpy as np
+quiet_start(__name__)
 
-from hum3dil_tf import keypoints, metrics
-from hum3dil_tf.keypoints import NUM_JOINTS
-from hum3dil_tf.serve import signature
-from hum3dil_tf.serve.rows import inputs_from_example, read_examples, stack_rows
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import urllib.error  # noqa: E402
+import urllib.request  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from hum3dil_tf import keypoints, metrics  # noqa: E402
+from hum3dil_tf.keypoints import NUM_JOINTS  # noqa: E402
+from hum3dil_tf.serve import signature  # noqa: E402
+from hum3dil_tf.serve.rows import inputs_from_example, read_examples, stack_rows  # noqa: E402
 
 
 def build_request(rows):
@@ -108,6 +112,7 @@ def main(argv=None):
     parser.add_argument("--timeout-s", type=float, default=60.0, help="per request")
     parser.add_argument("--npz", help="write the examples' inputs (one batch) to this .npz "
                                       "for saved_model_cli instead of sending them")
+    add_verbose_flag(parser)
     args = parser.parse_args(argv)
     if args.n < 1:
         parser.error(f"--n: expected at least 1 example, got {args.n}")

@@ -5,6 +5,14 @@
 does the same from the command line.
 """
 
-from hum3dil_tf.data.synthetic.generator import SyntheticConfig, generate_dataset
-
 __all__ = ["SyntheticConfig", "generate_dataset"]
+
+
+def __getattr__(name):
+    """The generator's names, imported on first use rather than with the package (which
+    imports TensorFlow): `python -m hum3dil_tf.data.synthetic` imports this package before
+    its __main__, which must run hum3dil_tf.quiet before TensorFlow is imported."""
+    if name in __all__:
+        from hum3dil_tf.data.synthetic import generator
+        return getattr(generator, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,9 +1,13 @@
 """CLI: python -m hum3dil_tf.data.synthetic --out DIR --num N --seed S [--workers 2] ..."""
 
-import argparse
-import dataclasses
+from hum3dil_tf.quiet import add_verbose_flag, quiet_start
 
-from hum3dil_tf.data.synthetic import generator
+quiet_start(__name__)
+
+import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+
+from hum3dil_tf.data.synthetic import generator  # noqa: E402
 
 
 def main(argv=None):
@@ -32,6 +36,7 @@ def main(argv=None):
                         help="relative counts of train examples with 2D only, 3D only and both "
                              "label sets (default: WHKP's 140211 4817 4655)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_verbose_flag(parser)
     args = parser.parse_args(argv)
     config = dataclasses.replace(
         defaults, val_frac=args.val_frac, test_frac=args.test_frac,

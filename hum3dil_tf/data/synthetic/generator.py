@@ -22,6 +22,7 @@ import tqdm
 from hum3dil_tf import camera, geometry_np, keypoints, rig as rig_lib
 from hum3dil_tf.data import schema
 from hum3dil_tf.data.synthetic import body, ego, labels, lidar, raycast, render, scene
+from hum3dil_tf.quiet import quiet_worker
 
 GENERATOR_VERSION = 1
 CAMERA_WEIGHTS = {"FRONT": 0.3, "FRONT_LEFT": 0.2, "FRONT_RIGHT": 0.2, "SIDE_LEFT": 0.15,
@@ -245,7 +246,7 @@ def make_example(spec, seed, config, rig=None):
         rng, rig, camera_name, posed, calib, meta, config)
     box_3d = _box_3d(posed, heading, position)
     laser_origin = rig["lasers"]["TOP"]["extrinsic"][:3, 3]
-    world = scene.sample_scene(rng, person, [calib["extrinsic"][:3, 3], laser_origin],
+    world = scene.sample_scene(rng, [person], [calib["extrinsic"][:3, 3], laser_origin],
                                position[2], config.occluder_prob, config.clutter_prob)
     in_image = _in_image(uv_kp, valid_kp, width, height)
     vis_2d, vis_3d = _keypoint_visibility(world, person, laser_origin, uv_kp, depth_kp, calib,
@@ -337,6 +338,7 @@ def _init_worker():
         except RuntimeError as error:
             if "after initialization" not in str(error):
                 raise
+        quiet_worker()  # the TensorFlow start-up lines hidden as in a quiet CLI (its parent)
         _worker_rig()
     except Exception as error:  # reported by _encode, see the docstring
         _INIT_ERROR = f"{type(error).__name__}: {error}"

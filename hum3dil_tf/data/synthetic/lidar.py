@@ -3,9 +3,10 @@ revolution, 75 m) and the four short-range lasers (200 beams spread evenly betwe
 inclination limits, 600 steps, 20 m, the half-space in front of each: the car hides the rest).
 Like the WOD converter, a pedestrian's points are those of every laser in the enlarged box.
 
-Only the beams and columns that can see the enlarged 3D box are cast. Returns get Gaussian
-range noise and drop out at random, more often at grazing incidence and on dark surfaces (the
-first colour of a solid's material stands for its reflectance). A sweep is treated as
+`scan` casts only the beams and columns that can see the enlarged 3D box; `sweep` casts a
+whole sweep of one laser (a whole frame's points). Returns get Gaussian range noise and drop
+out at random, more often at grazing incidence and on dark surfaces (the first colour of a
+solid's material stands for its reflectance). A sweep is treated as
 instantaneous at the frame time, so points are in the frame's vehicle frame.
 """
 
@@ -47,8 +48,7 @@ def _laser_rays(laser, name, box_3d, margin_m):
     azimuth = _wrap(np.arctan2(corners[:, 1], corners[:, 0]) - centre_azimuth)
     elevation = np.arctan2(corners[:, 2], np.hypot(corners[:, 0], corners[:, 1]))
     step = 2 * np.pi / steps
-    # WOD range image columns: column 0 looks backwards (azimuth pi), azimuth decreasing.
-    column_azimuth = np.pi - (np.arange(steps) + 0.5) * step
+    column_azimuth = _column_azimuths(steps)
     relative = _wrap(column_azimuth - centre_azimuth)
     seen = ((relative >= azimuth.min() - step) & (relative <= azimuth.max() + step)
             & (np.abs(column_azimuth) <= half_window))
@@ -58,9 +58,36 @@ def _laser_rays(laser, name, box_3d, margin_m):
                          & (inclinations <= elevation.max() + 0.005)]
     if not len(columns) or not len(beams):
         return None
+    return _directions(laser, beams, columns)
+
+
+def _column_azimuths(steps):
+    """[steps] azimuths (rad, laser frame) of a revolution's columns, WOD range image order:
+    column 0 looks backwards (azimuth pi), azimuth decreasing."""
+    return np.pi - (np.arange(steps) + 0.5) * (2 * np.pi / steps)
+
+
+def _directions(laser, beams, columns):
+    """Unit directions [beams, columns, 3] (vehicle frame) at inclinations beams [b] and
+    azimuths columns [c] (rad, laser frame)."""
     el, az = np.meshgrid(beams, columns, indexing="ij")
     directions = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], -1)
-    return directions @ rotation.T
+    return directions @ laser["extrinsic"][:3, :3].T
+
+
+def _returns(solids, origin, unit, distance, index, max_range_m, rng, range_noise_m, dropout):
+    """The returns of rays from origin [3] along unit [n, 3] (vehicle frame) that hit solids
+    index [n] at distance [n] (m): points [m, 3] (vehicle frame, m) and intensity [m] (the
+    hit's reflectance x cos incidence, 0..1), with range noise and random dropout."""
+    reflectance = np.array([solid.material.colours[0].mean() for solid in solids])
+    hit = distance <= max_range_m
+    t, k, unit = distance[hit], index[hit], unit[hit]
+    surface = origin + t[:, None] * unit
+    cos_incidence = np.abs(np.einsum("ij,ij->i", raycast.hit_normals(solids, k, surface), unit))
+    drop = dropout + 0.15 * (1 - cos_incidence) ** 2 + 0.15 * (1 - reflectance[k]) ** 2
+    keep = rng.random(len(t)) >= drop
+    noisy = t + rng.normal(0, range_noise_m, len(t))
+    return (origin + noisy[:, None] * unit)[keep], (reflectance[k] * cos_incidence)[keep]
 
 
 def scan(solids, lasers, box_3d, rng, margin_m, range_noise_m=0.02, dropout=0.03):
@@ -80,7 +107,6 @@ def scan(solids, lasers, box_3d, rng, margin_m, range_noise_m=0.02, dropout=0.03
     if not directions:
         return np.zeros((0, 3))
     distance, index = raycast.first_hit(solids, np.concatenate(origins), np.concatenate(directions))
-    reflectance = np.array([solid.material.colours[0].mean() for solid in solids])
     points, start = [], 0
     for o, d, ((rows, cols), max_range_m) in zip(origins, directions, ranges):
         end = start + len(d)
@@ -89,14 +115,26 @@ def scan(solids, lasers, box_3d, rng, margin_m, range_noise_m=0.02, dropout=0.03
         k = raycast.from_tiles(index[start:end], *grid).reshape(-1)
         unit = raycast.from_tiles(d, *grid).reshape(-1, 3)
         start = end
-        hit = t <= max_range_m
-        t, k, unit = t[hit], k[hit], unit[hit]
-        origin = o[0, 0]
-        surface = origin + t[:, None] * unit
-        cos_incidence = np.abs(np.einsum("ij,ij->i", raycast.hit_normals(solids, k, surface), unit))
-        drop = dropout + 0.15 * (1 - cos_incidence) ** 2 + 0.15 * (1 - reflectance[k]) ** 2
-        keep = rng.random(len(t)) >= drop
-        noisy = t + rng.normal(0, range_noise_m, len(t))
-        points.append((origin + noisy[:, None] * unit)[keep])
+        points.append(_returns(solids, o[0, 0], unit, t, k, max_range_m, rng, range_noise_m,
+                               dropout)[0])
     points = np.concatenate(points)
     return points[geometry_np.inside_box(points, box_3d, margin_m)]
+
+
+def sweep(solids, laser, name, rng, range_noise_m=0.02, dropout=0.03):
+    """A whole sweep of laser `name` (a key of LASERS; laser: its rig dict) over its azimuth
+    window (the TOP laser's: the full revolution), with scan's noise and dropout: points
+    [n, 3] (vehicle frame, m) and intensity [n] (0..1)."""
+    steps, rows, max_range_m, half_window = LASERS[name]
+    azimuths = _column_azimuths(steps)
+    rays = _directions(laser, beam_inclinations(laser, rows),
+                       azimuths[np.abs(azimuths) <= half_window])
+    tiles = raycast.to_tiles(rays, 4, 8)
+    origins = np.broadcast_to(laser["extrinsic"][:3, 3], tiles.shape)
+    distance, index = raycast.first_hit(solids, origins, tiles)
+    grid = (*rays.shape[:2], 4, 8)
+    return _returns(solids, laser["extrinsic"][:3, 3],
+                    raycast.from_tiles(tiles, *grid).reshape(-1, 3),
+                    raycast.from_tiles(distance, *grid).reshape(-1),
+                    raycast.from_tiles(index, *grid).reshape(-1), max_range_m, rng,
+                    range_noise_m, dropout)

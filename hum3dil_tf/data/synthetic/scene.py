@@ -1,5 +1,5 @@
-"""The world around the pedestrian: ground, buildings, trees, parked cars, street clutter,
-occluders between the camera and the person, other people, and the lighting.
+"""The world around the pedestrian (or pedestrians): ground, buildings, trees, parked cars,
+street clutter, occluders between the camera and the person, other people, and the lighting.
 
 One scene serves both sensors, so an occluder that hides a leg from the camera also takes the
 LiDAR points off it, and clutter next to the person leaves points inside the person's box.
@@ -34,9 +34,10 @@ class Lighting:
 
 @dataclasses.dataclass
 class Scene:
-    """solids: the pedestrian's body parts first (num_body_parts of them), then their props
-    (num_person_solids in all), then the surroundings, and last the num_occluder_solids of an
-    occluder placed between the camera and the person; ground_z_m: height of the ground."""
+    """solids: the pedestrians' body parts and props first (num_person_solids in all; the first
+    pedestrian's body parts first, num_body_parts of them), then the surroundings, and last the
+    num_occluder_solids of an occluder placed between the camera and the person; ground_z_m:
+    height of the ground."""
 
     solids: list
     num_body_parts: int
@@ -193,26 +194,43 @@ def _too_close(box, points, margin_m):
                for p in points)
 
 
-def sample_scene(rng, person, sensors, ground_z, occluder_prob=0.25, clutter_prob=0.35):
-    """The scene around a placed pedestrian (body.Body in the vehicle frame) seen from the
-    sensors [k, 3] (the camera's centre first, then the LiDAR's): background objects never cut
-    the lines of sight to the person; an occluder (with occluder_prob) does, partly."""
+def _seat(rng, person, ground_z):
+    """A block under a sitting person's hips, its top at person.seat_height_m."""
+    points = person.points
+    hips = (points["left_hip"] + points["right_hip"]) / 2
+    forward = points["nose"] - points["head_center"]
+    axes = _yaw_axes(np.arctan2(forward[1], forward[0]))
+    half = np.array([0.24, 0.3, (person.seat_height_m - ground_z) / 2])
+    seat_centre = hips + axes[:, 0] * 0.06
+    seat_centre[2] = ground_z + half[2]
+    return raycast.Box(seat_centre, axes, half, _plain(rng, _pick(rng, _WALLS)))
+
+
+def sample_scene(rng, people, sensors, ground_z, occluder_prob=0.25, clutter_prob=0.35):
+    """The scene around placed pedestrians (body.Body list, vehicle frame; the first is the one
+    the scene is built for) seen from the sensors [k, 3] (the camera's centre first, then the
+    LiDAR's): background objects are placed around the people's common centre and never cut
+    the lines of sight to any of them; an occluder (with occluder_prob) does, partly."""
     sensors = np.asarray(sensors)
     camera_centre = sensors[0]
-    lo, hi = person.extent()
+    extents = [person.extent() for person in people]
+    lo, hi = np.min([e[0] for e in extents], axis=0), np.max([e[1] for e in extents], axis=0)
     centre = (lo + hi) / 2
-    person_radius = np.linalg.norm(hi[:2] - lo[:2]) / 2
     to_person = centre - camera_centre
     to_person[2] = 0.0
     distance = np.linalg.norm(to_person)
     view_dir = to_person / distance
     side_dir = np.array([-view_dir[1], view_dir[0], 0.0])
-    points = person.points
-    targets = np.stack([points["head_center"], (points["left_hip"] + points["right_hip"]) / 2,
-                        (points["left_ankle"] + points["right_ankle"]) / 2])
-    # The person, the camera, and the ego vehicle (two discs over its footprint).
-    keep_out = [(centre, person_radius + 0.15), (camera_centre, 1.5),
-                (np.array([0.2, 0.0, 0.0]), 2.3), (np.array([2.8, 0.0, 0.0]), 2.3)]
+    targets = np.concatenate([
+        np.stack([p["head_center"], (p["left_hip"] + p["right_hip"]) / 2,
+                  (p["left_ankle"] + p["right_ankle"]) / 2])
+        for p in (person.points for person in people)])
+    # The people, the camera, and the ego vehicle (two discs over its footprint).
+    centres = [(a + b) / 2 for a, b in extents]
+    keep_out = [(c, np.linalg.norm(high[:2] - low[:2]) / 2 + 0.15)
+                for c, (low, high) in zip(centres, extents)]
+    keep_out += [(camera_centre, 1.5), (np.array([0.2, 0.0, 0.0]), 2.3),
+                 (np.array([2.8, 0.0, 0.0]), 2.3)]
     others = [_ground(rng, ground_z)]
 
     def add_background(solids):
@@ -221,17 +239,11 @@ def sample_scene(rng, person, sensors, ground_z, occluder_prob=0.25, clutter_pro
 
     for _ in range(rng.integers(1, 4)):
         building = _building(rng, centre, view_dir, ground_z)
-        if not _too_close(building, np.concatenate([[centre], sensors]), 2.0):
+        if not _too_close(building, np.concatenate([centres, sensors]), 2.0):
             add_background([building])
-    if person.seat_height_m is not None:
-        seat_top = person.seat_height_m
-        hips = (points["left_hip"] + points["right_hip"]) / 2
-        forward = points["nose"] - points["head_center"]
-        axes = _yaw_axes(np.arctan2(forward[1], forward[0]))
-        half = np.array([0.24, 0.3, (seat_top - ground_z) / 2])
-        seat_centre = hips + axes[:, 0] * 0.06
-        seat_centre[2] = ground_z + half[2]
-        others.append(raycast.Box(seat_centre, axes, half, _plain(rng, _pick(rng, _WALLS))))
+    for person in people:
+        if person.seat_height_m is not None:
+            others.append(_seat(rng, person, ground_z))
 
     def place(kind_radius, near_m, far_m, lateral_m, tries=6):
         for _ in range(tries):
@@ -273,6 +285,6 @@ def sample_scene(rng, person, sensors, ground_z, occluder_prob=0.25, clutter_pro
                 occluder = [_street_object(rng, p, ground_z)]
             else:
                 occluder = _person(rng, p, ground_z)
-    parts = person.solids()
-    return Scene(parts + others + occluder, len(person.parts), len(parts), len(occluder),
+    parts = [solid for person in people for solid in person.solids()]
+    return Scene(parts + others + occluder, len(people[0].parts), len(parts), len(occluder),
                  ground_z, sample_lighting(rng))

@@ -13,17 +13,22 @@ summary of what was kept and, by reason, what was dropped, and exit 1 with a one
 no example was kept (all of the input corrupt, or nothing to convert in it).
 """
 
-import argparse
-import json
-import os
-import sys
+from hum3dil_tf.quiet import add_verbose_flag, quiet_start
 
-from hum3dil_tf.data.wod import convert, examples, v1, v2
+quiet_start(__name__)
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import os  # noqa: E402
+import sys  # noqa: E402
+
+from hum3dil_tf.data.wod import convert, examples, v1, v2  # noqa: E402
 
 
 def _parser():
     parser = argparse.ArgumentParser(prog="python -m hum3dil_tf.data.wod", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_verbose_flag(parser)
     commands = parser.add_subparsers(dest="command", required=True)
     run = commands.add_parser("convert", help="convert WOD files into the example schema")
     run.add_argument("--format", required=True, choices=convert.FORMATS)
@@ -38,6 +43,8 @@ def _parser():
     look.add_argument("path")
     look.add_argument("--format", choices=convert.FORMATS)
     look.add_argument("--json", action="store_true", help="print one JSON object")
+    for command in (run, look):
+        add_verbose_flag(command)
     return parser
 
 
