@@ -60,25 +60,25 @@ def _checked(points, path, field):
     return array
 
 
-def _read_npy(path):
+def _np_load(path, kind, expected_type, other):
+    """np.load of path, which must give an expected_type (a NumPy `kind`; `other` names what
+    it is instead); FrameInputError naming path otherwise."""
     try:
-        array = np.load(path, allow_pickle=False)
+        value = np.load(path, allow_pickle=False)
     except (ValueError, OSError) as error:
-        raise FrameInputError(f"{path}: expected a NumPy .npy file, got "
+        raise FrameInputError(f"{path}: expected a NumPy {kind}, got "
                               f"{_one_line(error)}") from None
-    if not isinstance(array, np.ndarray):
-        raise FrameInputError(f"{path}: expected a NumPy .npy file, got a .npz archive")
-    return array, "array"
+    if not isinstance(value, expected_type):
+        raise FrameInputError(f"{path}: expected a NumPy {kind}, got {other}")
+    return value
+
+
+def _read_npy(path):
+    return _np_load(path, ".npy file", np.ndarray, "a .npz archive"), "array"
 
 
 def _read_npz(path):
-    try:
-        archive = np.load(path, allow_pickle=False)
-    except (ValueError, OSError) as error:
-        raise FrameInputError(f"{path}: expected a NumPy .npz archive, got "
-                              f"{_one_line(error)}") from None
-    if not isinstance(archive, np.lib.npyio.NpzFile):
-        raise FrameInputError(f"{path}: expected a NumPy .npz archive, got a .npy array")
+    archive = _np_load(path, ".npz archive", np.lib.npyio.NpzFile, "a .npy array")
     with archive:
         names = list(archive.files)
         if "points" in names or len(names) == 1:
