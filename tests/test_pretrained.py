@@ -2,11 +2,14 @@
 `train.py --init-from`."""
 
 import dataclasses
+import io
 import json
 import os
 import subprocess
 import sys
+import zipfile
 
+import h5py
 import keras
 import numpy as np
 import pytest
@@ -54,8 +57,12 @@ def test_shipped_files_are_all_there_and_small():
 
 
 def test_shipped_keras_file_has_no_optimizer_state_and_the_small_network():
-    model = load_model(pretrained.shipped_keras_path(SHIPPED))
-    assert model.optimizer is None
+    path = pretrained.shipped_keras_path(SHIPPED)
+    with zipfile.ZipFile(path) as archive:
+        assert not json.loads(archive.read("config.json")).get("compile_config")
+        with h5py.File(io.BytesIO(archive.read("model.weights.h5")), "r") as weights:
+            assert "optimizer" not in weights and "joint_head" in weights
+    model = load_model(path)
     assert dataclasses.replace(model.config, seed=0) == dataclasses.replace(
         pretrained.get_preset(pretrained.PRESET), seed=0)
 
@@ -133,11 +140,13 @@ def test_a_run_started_from_a_file_starts_from_its_weights(synthetic_data, tmp_p
     path = str(tmp_path / "source.keras")
     source.save(path)
     run_dir = str(tmp_path / "run")
-    # One step at a negligible rate: the weights stay those of the file.
+    # One step at a negligible rate: the trained weights stay those of the file (BatchNorm's
+    # statistics move with the batch).
     training.train(tiny_model_config(), _train_config(learning_rate=1e-12), synthetic_data,
                    run_dir, verbose=0, init_from=path)
     trained = keras.saving.load_model(Run(run_dir).checkpoint_path(1))
-    for mine, theirs in zip(trained.weights, source.weights):
+    assert len(trained.trainable_weights) == len(source.trainable_weights)
+    for mine, theirs in zip(trained.trainable_weights, source.trainable_weights):
         np.testing.assert_allclose(np.asarray(mine), np.asarray(theirs), atol=1e-6)
     assert Run(run_dir).read_config()["init_from"] == os.path.abspath(path)
 
