@@ -300,7 +300,7 @@ def train(model_config, train_config, data_dir, run_dir, resume=False, strategy_
                 print(cache.summary())
             model.fit(_shard_by_data(dataset), validation_data=val_data, initial_epoch=epoch,
                       epochs=epoch + 1, steps_per_epoch=steps, callbacks=callbacks,
-                      verbose=verbose)
+                      verbose=verbose, shuffle=False)  # the pipeline shuffles
     rows = recorder.history
     if isinstance(strategy, tf.distribute.MultiWorkerMirroredStrategy):
         # Every worker lets go of the model and its data, then meets the others: a worker
