@@ -1,4 +1,5 @@
-"""Box-frame maths in NumPy, for data writers and tools (hum3dil_tf.geometry is the TF twin).
+"""Box-frame and rigid-transform maths in NumPy, for data writers and tools
+(hum3dil_tf.geometry is the TF twin of the box frame).
 
 Box frame: origin at the 3D box centre, rotated by -heading, so x is the box's forward.
 Boxes are [center_x, center_y, center_z, length, width, height, heading] in the vehicle frame
@@ -12,6 +13,19 @@ def rotation_z(heading):
     """[3, 3] rotation about z by heading (rad): box -> vehicle."""
     c, s = np.cos(heading), np.sin(heading)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rigid_inverse(transform):
+    """The inverse [4, 4] of a rigid transform [4, 4] (rotation and translation)."""
+    inverse = np.eye(4)
+    inverse[:3, :3] = transform[:3, :3].T
+    inverse[:3, 3] = -transform[:3, :3].T @ transform[:3, 3]
+    return inverse
+
+
+def transformed(points, transform):
+    """Points [n, 3] moved by a transform [4, 4] (its rotation, then its translation)."""
+    return points @ transform[:3, :3].T + transform[:3, 3]
 
 
 def vehicle_to_box(points, box_3d):

@@ -22,11 +22,6 @@ K = np.array([[520.0, 0.0, 318.0], [0.0, 515.0, 243.0], [0.0, 0.0, 1.0]])
 DIST = np.array([-0.06, 0.012, 0.0015, -0.001, 0.002])  # k1, k2, p1, p2, k3
 
 
-def _rz(angle):
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def _ry(angle):
     c, s = np.cos(angle), np.sin(angle)
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
@@ -35,7 +30,7 @@ def _ry(angle):
 # The camera in a LiDAR frame that is neither the vehicle's nor the camera's: turned 0.35 rad
 # about z, pitched down 0.04 rad, 1.2 m up and off to the side.
 CAMERA_YAW, CAMERA_POSITION = 0.35, np.array([0.5, -0.3, 1.2])
-R_POINTS_FROM_WODCAM = _rz(CAMERA_YAW) @ _ry(0.04)
+R_POINTS_FROM_WODCAM = geometry_np.rotation_z(CAMERA_YAW) @ _ry(0.04)
 OPENCV_FROM_WOD = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
 
 
@@ -51,8 +46,8 @@ def _t_camera_from_points(g=None):
 
 def _ahead(distance_m, lateral_m, ground_z=-0.4):
     """A box centre distance_m along the camera's axis, lateral_m to its left, on the ground."""
-    axis = _rz(CAMERA_YAW)[:, 0]
-    left = _rz(CAMERA_YAW)[:, 1]
+    axis = geometry_np.rotation_z(CAMERA_YAW)[:, 0]
+    left = geometry_np.rotation_z(CAMERA_YAW)[:, 1]
     centre = CAMERA_POSITION + distance_m * axis + lateral_m * left
     centre[2] = ground_z + 0.9
     return centre
@@ -150,7 +145,7 @@ def test_boxes_that_cannot_be_predicted_say_why_and_the_others_are_predicted(pre
 
 def test_the_same_frame_in_another_points_frame_gives_the_same_pose(predictor, predictions):
     g = np.eye(4)
-    g[:3, :3] = _rz(-1.1)
+    g[:3, :3] = geometry_np.rotation_z(-1.1)
     g[:3, 3] = [35.0, -12.0, 2.5]
     image, points, calibration, boxes = _frame(g)
     moved = {p.id: p for p in predictor.predict_frame(image, points, calibration, boxes)}

@@ -31,6 +31,7 @@ import dataclasses
 
 import numpy as np
 
+from hum3dil_tf import geometry_np
 from hum3dil_tf.frames import FrameInputError, _load_json, _numbers, _shown
 from hum3dil_tf.json_file import write_json
 
@@ -193,11 +194,9 @@ def _from_wod(values, source):
     cx, cy = c_u - WOD_FROM_OPENCV_PX, c_v - WOD_FROM_OPENCV_PX
     camera_matrix = np.array([[f_u, 0.0, cx], [0.0, f_v, cy], [0.0, 0.0, 1.0]])
     # extrinsic: WOD camera -> vehicle (= the points' frame); its rigid inverse, then the axes.
-    wodcamera_from_points = np.eye(4)
-    wodcamera_from_points[:3, :3] = extrinsic[:3, :3].T
-    wodcamera_from_points[:3, 3] = -extrinsic[:3, :3].T @ extrinsic[:3, 3]
     return Calibration(camera_matrix, intrinsic[4:], (width, height),
-                       T_OPENCV_FROM_WODCAMERA @ wodcamera_from_points, source=source)
+                       T_OPENCV_FROM_WODCAMERA @ geometry_np.rigid_inverse(extrinsic),
+                       source=source)
 
 
 def calibration_from_dict(values, source="calibration"):
@@ -251,10 +250,7 @@ def wod_calibration(cal):
     `width`, `height` (float, px) and `rolling_shutter_direction` 5 (global shutter).
     """
     k = cal.camera_matrix
-    opencv_from_points = cal.T_camera_from_points
-    points_from_opencv = np.eye(4)
-    points_from_opencv[:3, :3] = opencv_from_points[:3, :3].T
-    points_from_opencv[:3, 3] = -opencv_from_points[:3, :3].T @ opencv_from_points[:3, 3]
+    points_from_opencv = geometry_np.rigid_inverse(cal.T_camera_from_points)
     return {
         "intrinsic": np.concatenate([[k[0, 0], k[1, 1], k[0, 2] + WOD_FROM_OPENCV_PX,
                                       k[1, 2] + WOD_FROM_OPENCV_PX], cal.dist_coeffs]),
@@ -263,6 +259,28 @@ def wod_calibration(cal):
         "height": float(cal.image_size[1]),
         "rolling_shutter_direction": GLOBAL_SHUTTER,
     }
+
+
+def _lens(points, cal):
+    """OpenCV's normalized x', y' [N], the depth Z_c [N] (m), r² [N] and the radial factor
+    1 + k1 r² + k2 r⁴ + k3 r⁶ [N] of points [N, >= 3] (points' frame) through cal."""
+    points = np.asarray(points, np.float64)
+    if points.ndim != 2 or points.shape[1] < 3:
+        raise ValueError(f"points: expected shape [N, >= 3], got {list(points.shape)}")
+    camera = geometry_np.transformed(points[:, :3], cal.T_camera_from_points)
+    depth_m = camera[:, 2]
+    inverse_depth = np.divide(1.0, depth_m, out=np.ones_like(depth_m), where=depth_m != 0)
+    x, y = camera[:, 0] * inverse_depth, camera[:, 1] * inverse_depth
+    k1, k2, _, _, k3 = cal.dist_coeffs
+    r2 = x * x + y * y
+    return x, y, depth_m, r2, 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+
+
+def radial_factor(points, cal):
+    """The lens' radial factor 1 + k1 r² + k2 r⁴ + k3 r⁶ [N] at points [N, >= 3] (points'
+    frame): where it leaves Waymo's bounds (hum3dil_tf.camera) the polynomial no longer
+    describes the lens."""
+    return _lens(points, cal)[4]
 
 
 def project_opencv(points, cal):
@@ -279,17 +297,8 @@ def project_opencv(points, cal):
     Returns uv_px float64 [N, 2] (full-image px) and depth_m float64 [N] (Z_c, OpenCV camera
     frame; <= 0 behind the camera, where uv_px is cv2's value but meaningless).
     """
-    points = np.asarray(points, np.float64)
-    if points.ndim != 2 or points.shape[1] < 3:
-        raise ValueError(f"points: expected shape [N, >= 3], got {list(points.shape)}")
-    rotation, translation = cal.T_camera_from_points[:3, :3], cal.T_camera_from_points[:3, 3]
-    camera = points[:, :3] @ rotation.T + translation
-    depth_m = camera[:, 2]
-    inverse_depth = np.divide(1.0, depth_m, out=np.ones_like(depth_m), where=depth_m != 0)
-    x, y = camera[:, 0] * inverse_depth, camera[:, 1] * inverse_depth
-    k1, k2, p1, p2, k3 = cal.dist_coeffs
-    r2 = x * x + y * y
-    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    x, y, depth_m, r2, radial = _lens(points, cal)
+    _, _, p1, p2, _ = cal.dist_coeffs
     x_distorted = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
     y_distorted = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
     k = cal.camera_matrix

@@ -24,7 +24,8 @@ from hum3dil_tf.camera import MAX_RADIAL_DISTORTION, MIN_RADIAL_DISTORTION
 from hum3dil_tf.data.wod.examples import ExampleOptions, crop_box
 from hum3dil_tf.frames import FrameInputError
 from hum3dil_tf.frames.boxes import box_corners, box_to_vehicle_array, points_in_box
-from hum3dil_tf.frames.calibration import WOD_FROM_OPENCV_PX, project_opencv, wod_calibration
+from hum3dil_tf.frames.calibration import (WOD_FROM_OPENCV_PX, project_opencv, radial_factor,
+                                           wod_calibration)
 from hum3dil_tf.serve import signature
 
 CROP_MARGIN = ExampleOptions.crop_margin
@@ -133,11 +134,7 @@ def projected_corners(box, calibration):
         return Skipped(f"box {box.id}: behind the camera (a corner is "
                        f"{corners_depth_m.min():.2f} m from the camera's plane; at least "
                        f"{MIN_CORNER_DEPTH_M} m is needed to cut a crop)")
-    camera_m = corners @ calibration.T_camera_from_points[:3, :3].T \
-        + calibration.T_camera_from_points[:3, 3]
-    r2 = np.sum((camera_m[:, :2] / camera_m[:, 2:]) ** 2, axis=-1)
-    k1, k2, _, _, k3 = calibration.dist_coeffs
-    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    radial = radial_factor(corners, calibration)
     if not np.all((radial >= MIN_RADIAL_DISTORTION) & (radial <= MAX_RADIAL_DISTORTION)):
         return Skipped(f"box {box.id}: outside the image (beyond the field of view where the "
                        "lens model holds)")

@@ -97,12 +97,13 @@ def dataset(predictor, data_dir, split, count, out_dir):
     """Predicts the first count examples of data_dir/split and writes OUT (module docstring);
     returns the MPJPE 3D (cm) over their labelled joints, or None when none is labelled."""
     examples = read_examples(data_dir, split, count)
-    answers = predictor.predict_rows([inputs_from_example(e) for e in examples])
+    rows = [inputs_from_example(e) for e in examples]
+    answers = predictor.predict_rows(rows)
     crops, points_uv, pred, true, visibility, records = [], [], [], [], [], []
-    for example, answer in zip(examples, answers):
+    for example, row, answer in zip(examples, rows, answers):
         values = {key: value.numpy() for key, value in example.items()}
         inputs = {key: value.numpy() for key, value in schema.camera_inputs(example).items()}
-        crop = inputs_from_example(example)["image"]
+        crop = row["image"]
         lidar_m = values["lidar/points"].reshape(-1, 3)
         uv_px, _, valid = (t.numpy() for t in camera.project_points(
             lidar_m, {k: inputs[k] for k in camera.CALIBRATION_KEYS},

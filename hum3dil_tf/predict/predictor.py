@@ -42,10 +42,11 @@ def _serving_function(path):
             model = load_model(path)
         except Exception as error:  # FileNotFoundError, RunError: both one line already
             raise ModelFileError(str(error)) from error
-        served = tf.function(functools.partial(signature.serving_outputs, model),
-                             input_signature=[signature.INPUT_SPECS])
-        return lambda batch: {name: value.numpy() for name, value in served(
-            {key: tf.constant(value) for key, value in batch.items()}).items()}
+        function = tf.function(functools.partial(signature.serving_outputs, model),
+                               input_signature=[signature.INPUT_SPECS])
+
+        def served(**inputs):  # called as the SavedModel's signature is
+            return function(inputs)
     else:
         raise ModelFileError(f"{path}: expected a SavedModel folder or a .keras file")
     return lambda batch: {name: value.numpy() for name, value in served(

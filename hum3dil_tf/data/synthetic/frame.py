@@ -9,8 +9,8 @@ velocity), so the image and the sweep see the same instant.
 
 Frames: the points, boxes and keypoints are in the TOP LiDAR's own frame (the rig's TOP
 extrinsic takes them to the vehicle frame), z up (within the laser's 0.4° tilt). The
-calibration is OpenCV's form (hum3dil_tf.frames.calibration) with the project's pixel
-convention: pixel (column i, row j) of the image covers u in [i, i + 1), v in [j, j + 1).
+calibration is OpenCV's form and pixel convention (hum3dil_tf.frames.calibration, converted
+from the rig's WOD camera): the centre of pixel (column i, row j) is at u = i, v = j.
 """
 
 import dataclasses
@@ -72,18 +72,6 @@ def front_camera(rig, image_scale):
     return calib, meta
 
 
-def _inverse(transform):
-    """The inverse of a rigid transform [4, 4]."""
-    inverse = np.eye(4)
-    inverse[:3, :3] = transform[:3, :3].T
-    inverse[:3, 3] = -transform[:3, :3].T @ transform[:3, 3]
-    return inverse
-
-
-def _to_frame(points_vehicle, frame_from_vehicle):
-    return points_vehicle @ frame_from_vehicle[:3, :3].T + frame_from_vehicle[:3, 3]
-
-
 def _place_people(rng, num_pedestrians, calib, cal, laser_extrinsic, ground_z):
     """num_pedestrians posed people standing on the ground (z = ground_z) in view of the camera
     (calib: front_camera's dict; cal: its Calibration from the TOP LiDAR frame), their boxes'
@@ -96,7 +84,7 @@ def _place_people(rng, num_pedestrians, calib, cal, laser_extrinsic, ground_z):
     camera_yaw = np.arctan2(axis[1], axis[0])
     camera_centre = calib["extrinsic"][:3, 3]
     laser_xy = laser_extrinsic[:2, 3]
-    laser_from_vehicle = _inverse(laser_extrinsic)
+    laser_from_vehicle = geometry_np.rigid_inverse(laser_extrinsic)
     near_m, far_m = _DISTANCE_M
     people, boxes = [], []
     # One distance band each, in random order, so that the people stand at different depths.
@@ -118,8 +106,8 @@ def _place_people(rng, num_pedestrians, calib, cal, laser_extrinsic, ground_z):
             outline = np.concatenate([generator._silhouette_points(person.solids(),
                                                                    camera_centre),
                                       person.camera_keypoints()])
-            uv, depth = calibration_lib.project_opencv(_to_frame(outline, laser_from_vehicle),
-                                                       cal)
+            uv, depth = calibration_lib.project_opencv(
+                geometry_np.transformed(outline, laser_from_vehicle), cal)
             inside = ((depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0)
                       & (uv[:, 1] < height))
             if inside.mean() >= _MIN_IN_IMAGE:
@@ -147,7 +135,8 @@ def _laser_visibility(world, person, laser_origin):
 def _box_in_frame(box_vehicle, frame_from_vehicle, box_id):
     """A vehicle-frame box [7] as a Box3D in another frame (its heading turned about z)."""
     forward = frame_from_vehicle[:3, :3] @ geometry_np.rotation_z(box_vehicle[6])[:, 0]
-    return boxes_lib.Box3D(_to_frame(box_vehicle[:3], frame_from_vehicle), box_vehicle[3:6],
+    return boxes_lib.Box3D(geometry_np.transformed(box_vehicle[:3], frame_from_vehicle),
+                           box_vehicle[3:6],
                            float(np.arctan2(forward[1], forward[0])), box_id)
 
 
@@ -163,7 +152,7 @@ def make_frame(seed, num_pedestrians=5, image_scale=0.5):
     rng = np.random.default_rng([seed, 2])  # generator's streams are [seed, 0 or 1, ...]
     calib, meta = front_camera(rig, image_scale)
     laser = rig["lasers"][LASER]
-    laser_from_vehicle = _inverse(laser["extrinsic"])
+    laser_from_vehicle = geometry_np.rigid_inverse(laser["extrinsic"])
     wod_camera = dict(calib, extrinsic=laser_from_vehicle @ calib["extrinsic"])
     cal = calibration_lib.calibration_from_dict(wod_camera)  # TOP LiDAR -> OpenCV camera
     ground_z = rng.normal(0.0, 0.05)
@@ -177,12 +166,13 @@ def make_frame(seed, num_pedestrians=5, image_scale=0.5):
     points_vehicle, intensity = lidar.sweep(world.solids, laser, LASER, rng)
     return SyntheticFrame(
         image=image,
-        points=np.concatenate([_to_frame(points_vehicle, laser_from_vehicle),
+        points=np.concatenate([geometry_np.transformed(points_vehicle, laser_from_vehicle),
                                intensity[:, None]], axis=1).astype(np.float32),
         calibration=cal,
         boxes=[_box_in_frame(box, laser_from_vehicle, f"ped-{i}")
                for i, box in enumerate(boxes_vehicle)],
-        keypoints_3d=np.stack([_to_frame(p.laser_keypoints(), laser_from_vehicle)
+        keypoints_3d=np.stack([geometry_np.transformed(p.laser_keypoints(),
+                                                       laser_from_vehicle)
                                for p in people]),
         keypoints_3d_visibility=np.stack([_laser_visibility(world, p, laser_origin)
                                           for p in people]).astype(np.int64))
