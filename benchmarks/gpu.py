@@ -17,7 +17,7 @@ Per preset, on one randomly initialised model (the timings do not depend on the 
              onnxruntime has it (`onnx_skipped` says why not). keras and xla take the model's
              input dict made by the serving preprocessing; pedestrians of MEAN_WOD_POINTS points
              from the packaged rig (benchmarks.inference.serving_inputs).
-  training   examples/s of the training step (train.py's compile: Adam, losses.HUM3DILLoss) at
+  training   examples/s of the training step (task.compile_for_training, as train.py) at
              --train-batch, batches padded to max_points as today's input pipeline pads
              them, per precision, over --train-steps steps after 2 untimed ones.
 GOALS: the paper preset's batch-1 latency against 2 ms (the paper: 8 ms per pedestrian on an
@@ -38,11 +38,12 @@ import onnxruntime  # noqa: E402
 import tensorflow as tf  # noqa: E402
 
 from benchmarks import common, inference  # noqa: E402
-from hum3dil_tf import export, losses, training  # noqa: E402
+from hum3dil_tf import export  # noqa: E402
 from hum3dil_tf.config import PRECISIONS, TrainConfig, get_preset  # noqa: E402
 from hum3dil_tf.keypoints import NUM_JOINTS  # noqa: E402
 from hum3dil_tf.model import build_model, with_precision  # noqa: E402
 from hum3dil_tf.serve import signature  # noqa: E402
+from hum3dil_tf.task import compile_for_training  # noqa: E402
 
 LATENCY_BATCHES = (1, 32)
 THROUGHPUT_BATCH = 256
@@ -86,13 +87,12 @@ def training_labels(batch_size):
 
 def training_examples_per_s(config, precision, batch_size, steps):
     """Examples/s of train_on_batch (train.py's compile) on one batch padded to max_points."""
-    model = build_model(config, dtype=precision)
-    model.compile(optimizer=training.make_optimizer(TrainConfig(), steps_per_epoch=100),
-                  loss=losses.HUM3DILLoss(TrainConfig.lambda_2d))
+    task = compile_for_training(build_model(config, dtype=precision), TrainConfig(),
+                                steps_per_epoch=100)
     serving = inference.serving_inputs(config, batch_size, inference.MEAN_WOD_POINTS)
     x = inference.model_inputs(config, serving, config.max_points)
     y = training_labels(batch_size)
-    seconds = common.time_calls(lambda: model.train_on_batch(x, y), steps, warmup=2)
+    seconds = common.time_calls(lambda: task.train_on_batch(x, y), steps, warmup=2)
     return float(batch_size / np.median(seconds))
 
 

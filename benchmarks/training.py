@@ -4,8 +4,8 @@ small and paper) and of the input pipeline alone, with the peak memory of each.
 python -m benchmarks.training [--presets small paper] [--data DIR] [--batch 16] [--steps 16]
                               [--point-buckets 8] [--json PATH]
 
-Training step: Keras `fit` on the model's train_step, compiled as train.py compiles it (Adam
-with hum3dil_tf.training.make_optimizer; Keras decides on XLA, and "auto" means none on a
+Training step: Keras `fit` on the task's train_step, compiled as train.py compiles it (Adam:
+hum3dil_tf.task.compile_for_training; Keras decides on XLA, and "auto" means none on a
 CPU-only machine), fed the first --steps batches of the pipeline held in memory, so that it
 measures the model alone: one untimed step (tracing), then the --steps batches timed.
 Tracing: Keras traces the step for the first batch's shape, then once more for any shape
@@ -112,11 +112,10 @@ def training_step_rate(data_dir, preset, batch_size, steps, precision="float32",
     padded point count),
     precision, point_buckets, jit_compile, load_average (before, after), peak_rss_mib} of fit
     on the first `steps` training batches, held in memory."""
-    from hum3dil_tf import losses
     from hum3dil_tf.config import TrainConfig, get_preset
     from hum3dil_tf.data import pipeline
     from hum3dil_tf.model import build_model
-    from hum3dil_tf.training import make_optimizer
+    from hum3dil_tf.task import compile_for_training
 
     load_before = _load_average()
     config = get_preset(preset)
@@ -125,22 +124,21 @@ def training_step_rate(data_dir, preset, batch_size, steps, precision="float32",
     batches = list(pipeline.train_dataset(
         data_dir, "train", config, batch_size, frac_3d=train_config.frac_3d,
         point_buckets=point_buckets, augment=True, seed=0).take(steps))
-    model = build_model(config, dtype=precision)
-    model.compile(optimizer=make_optimizer(train_config, steps_per_epoch=1000),
-                  loss=losses.HUM3DILLoss(train_config.lambda_2d))
+    task = compile_for_training(build_model(config, dtype=precision), train_config,
+                                steps_per_epoch=1000)
     # Untimed: the first batch, and the first of another point count if there is one: Keras
     # traces the step at the first shape, then once more for any (reduce_retracing).
     points = [int(x["points_mask"].shape[1]) for x, _ in batches]
     warmup = [0] + [i for i, count in enumerate(points) if count != points[0]][:1]
-    model.fit(_held([batches[i] for i in warmup]), epochs=1, steps_per_epoch=len(warmup),
+    task.fit(_held([batches[i] for i in warmup]), epochs=1, steps_per_epoch=len(warmup),
               shuffle=False, verbose=0)
     start, start_cpu = time.perf_counter(), _cpu_seconds()
-    model.fit(_held(batches), epochs=1, steps_per_epoch=steps, shuffle=False, verbose=0)
+    task.fit(_held(batches), epochs=1, steps_per_epoch=steps, shuffle=False, verbose=0)
     seconds, cpu_seconds = time.perf_counter() - start, _cpu_seconds() - start_cpu
     return {"examples_per_s": steps * batch_size / seconds, "seconds_per_step": seconds / steps,
             "cpu_seconds_per_step": cpu_seconds / steps,
             "mean_points_per_batch": sum(points) / steps, "precision": precision,
-            "point_buckets": point_buckets, "jit_compile": bool(model.jit_compile),
+            "point_buckets": point_buckets, "jit_compile": bool(task.jit_compile),
             "load_average": [load_before, _load_average()], "peak_rss_mib": _peak_rss_mib()}
 
 

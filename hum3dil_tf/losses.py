@@ -9,7 +9,7 @@ finite. Joints that are not labelled contribute nothing whatever their coordinat
 without labels of a kind contributes nothing to that term, and a batch without any gives 0.
 
 HUM3DILLoss is the training loss L3D + lambda_2d * L2D on the model's output dict and the
-label dict, as HUM3DIL.compute_loss applies it.
+label dict, which hum3dil_tf.task.HUM3DILTask makes from its λ and applies in compute_loss.
 """
 
 import keras
@@ -73,7 +73,8 @@ def loss_2d(keypoints_2d, keypoints_2d_valid, target_2d, visibility_2d, across_r
 @keras.saving.register_keras_serializable(package="hum3dil")
 class HUM3DILLoss(keras.losses.Loss):
     """loss = L3D + lambda_2d * L2D (paper §2.3) of the model's outputs against the labels,
-    the dicts of docs/CONTRACTS.md; the loss given to HUM3DIL.compile, saved with the model.
+    the dicts of docs/CONTRACTS.md; HUM3DILTask's (registered: checkpoints of earlier
+    versions name it in their compile config).
 
     Under a tf.distribute strategy each replica's terms are its share of the global batch's
     means (per_sample_mean's across_replicas): tf.distribute sums the replicas' gradients,

@@ -1,4 +1,4 @@
-"""The HUM3DIL network (paper §2.2) as a keras.Model with its training and evaluation steps.
+"""The HUM3DIL network (paper §2.2) as a keras.Model; hum3dil_tf.task trains it.
 
 Inputs and outputs are the dicts of docs/CONTRACTS.md. Data flow: points (box frame) ->
 vehicle frame -> camera projection -> crop pixels; depth image D; U-Net on [RGB; D] -> F;
@@ -10,7 +10,6 @@ import keras
 import numpy as np
 import tensorflow as tf
 
-from hum3dil_tf import losses, metrics
 from hum3dil_tf.camera import CALIBRATION_KEYS, IMAGE_METADATA_KEYS, image_to_crop_px
 from hum3dil_tf.config import ModelConfig
 from hum3dil_tf.geometry import box_to_vehicle
@@ -56,7 +55,7 @@ class HUM3DIL(keras.Model):
     "keypoints_3d" [B, 14, 3] (vehicle frame, m), "keypoints_2d" [B, 14, 2] (full-image px),
     "keypoints_2d_valid" [B, 14] bool (the projection of the joint is valid)}.
     The number of points N may differ from config.max_points: padding does not change the
-    output. Training (compile with a losses.HUM3DILLoss): loss = L3D + lambda_2d * L2D.
+    output. Training: hum3dil_tf.task.HUM3DILTask (loss = L3D + lambda_2d * L2D).
 
     Precision: the model's dtype policy (`dtype`, e.g. "mixed_bfloat16"; saved with it) is
     the U-Net's and the backbone's, whose matrix products it runs in bfloat16 with float32
@@ -95,9 +94,6 @@ class HUM3DIL(keras.Model):
                                         config.seed, dtype=exact, name="point_tokens")
         self.backbone = make_backbone(config, dtype=policy)
         self.joint_head = JointHead(dtype=exact, name="joint_head")
-        self.loss_3d_tracker = keras.metrics.Mean(name="loss_3d")
-        self.loss_2d_tracker = keras.metrics.Mean(name="loss_2d")
-        self.mpjpe_3d_tracker = MeanOrNaN(name="mpjpe_3d_cm")
 
     def set_pose_prior(self, pose_box_m):
         """Sets the pose the joint head predicts about (and, untrained, predicts): [14, 3] in
@@ -162,99 +158,6 @@ class HUM3DIL(keras.Model):
         return {"keypoints_3d_box": keypoints_3d_box, "keypoints_3d": keypoints_3d,
                 "keypoints_2d": keypoints_2d, "keypoints_2d_valid": keypoints_2d_valid}
 
-    def compute_loss(self, x=None, y=None, y_pred=None, sample_weight=None, training=True):
-        """This replica's share of the loss (scalar) of the outputs y_pred against the labels
-        y (losses.HUM3DILLoss.terms, with the loss given to compile); updates the loss_3d and
-        loss_2d metrics with the global batch's terms (get_metrics_result: the loss)."""
-        if sample_weight is not None:
-            raise ValueError("sample_weight: not supported (the losses are masked by the "
-                             "keypoint visibilities)")
-        terms = self.loss.terms(y, y_pred)
-        # The global batch's terms (the replicas' shares summed), the same on every replica.
-        global_terms = losses.all_replicas_sum(terms)
-        for tracker in (self.loss_3d_tracker, self.loss_2d_tracker):
-            tracker.update_state(global_terms[tracker.name])
-        return terms["loss"]
-
-    def compute_metrics(self, x, y, y_pred, sample_weight=None):
-        """Updates mpjpe_3d_cm with the 3D joint errors (cm) of y_pred against the labels y;
-        returns every metric's result (the logs of the step)."""
-        labelled_3d = y["keypoints_3d_visibility"] > 0
-        errors_cm = metrics.CM_PER_M * losses.joint_distances(
-            y_pred["keypoints_3d_box"], y["keypoints_3d_box"], labelled_3d, epsilon=0.0)
-        # The global batch's errors (every replica's, in batch order), so that each replica's
-        # metric is the global one. Weighted by joint: over an epoch this is MPJPE over all
-        # labelled 3D joints.
-        errors_cm, weights = _all_replicas_concat(
-            (errors_cm, tf.cast(labelled_3d, errors_cm.dtype)))
-        self.mpjpe_3d_tracker.update_state(errors_cm, sample_weight=weights)
-        results = self.get_metrics_result()
-        if _in_multi_worker_mode():
-            # tensorflow/tensorflow#72388: Keras reduces each log along axis 0 across workers.
-            results = {name: tf.reshape(value, [1]) for name, value in results.items()}
-        return results
-
-    @property
-    def metrics(self):
-        return [self.loss_3d_tracker, self.loss_2d_tracker, self.mpjpe_3d_tracker]
-
-    def get_metrics_result(self):
-        """Every metric's result (scalar tensors), and "loss": the mean loss, L3D + lambda_2d *
-        L2D of the loss_3d and loss_2d means. Not a running mean of its own: its update, the
-        sum of those two terms added to a total, is an addition chain that TensorFlow's graph
-        optimiser may reorder from one process to the next, which moved the logged loss by a
-        float32 step between identical runs."""
-        results = super().get_metrics_result()
-        return {"loss": results["loss_3d"] + self.loss.lambda_2d * results["loss_2d"],
-                **results}
-
-    def compile(self, optimizer="rmsprop", loss=None, **kwargs):
-        """Keras' compile; loss: the losses.HUM3DILLoss that compute_loss applies, saved with
-        the optimizer in the model's compile config. It takes the whole output and label dicts,
-        so it is not handed to Keras' per-output loss (which fit would build from a batch).
-        A built model's optimizer is built here too: left to the first step, its variables
-        would make TensorFlow trace that step twice, and a checkpoint's optimizer state needs
-        them to load into."""
-        if not isinstance(loss, losses.HUM3DILLoss):
-            raise ValueError(f"loss: expected a hum3dil_tf.losses.HUM3DILLoss, got {loss!r}")
-        super().compile(optimizer=optimizer, **kwargs)
-        self.loss = loss
-        self._compile_config.config["loss"] = loss
-        if self.built:
-            self.optimizer.build(self.trainable_variables)
-
-    def compile_from_config(self, config):
-        """compile from get_compile_config() (a checkpoint's optimizer and loss)."""
-        self.compile(**keras.saving.deserialize_keras_object(config))
-
-    def _maybe_symbolic_build(self, iterator=None, data_batch=None):
-        """Keras' build from a batch, skipped when the model and its optimizer are built:
-        under a tf.distribute strategy Keras takes that batch from the training iterator,
-        which fit then does not train on (keras-team/keras#20329). build_model builds the
-        model and compile its optimizer."""
-        if not (self.built and (self.optimizer is None or self.optimizer.built)):
-            super()._maybe_symbolic_build(iterator=iterator, data_batch=data_batch)
-
-    def train_step(self, data):
-        """One optimizer step, as Keras' TensorFlow trainer writes it: the optimizer scales
-        the loss (a LossScaleOptimizer under mixed precision) and applies the gradients; under
-        tf.distribute it sums the replicas' gradients, the gradient of the global batch's loss
-        (each replica's loss is its share: losses.HUM3DILLoss)."""
-        x, y, sample_weight = keras.utils.unpack_x_y_sample_weight(data)
-        with tf.GradientTape() as tape:
-            y_pred = self(x, training=True)
-            loss = self.compute_loss(x, y, y_pred, sample_weight, training=True)
-            loss = self.optimizer.scale_loss(loss)
-        gradients = tape.gradient(loss, self.trainable_weights)
-        self.optimizer.apply(gradients, self.trainable_weights)
-        return self.compute_metrics(x, y, y_pred, sample_weight)
-
-    def test_step(self, data):
-        x, y, sample_weight = keras.utils.unpack_x_y_sample_weight(data)
-        y_pred = self(x, training=False)
-        self.compute_loss(x, y, y_pred, sample_weight, training=False)
-        return self.compute_metrics(x, y, y_pred, sample_weight)
-
     def get_config(self):
         config = super().get_config()
         config.update(config=self.config.to_dict())
@@ -264,31 +167,6 @@ class HUM3DIL(keras.Model):
     def from_config(cls, config):
         config = dict(config)
         return cls(config=ModelConfig.from_dict(config.pop("config")), **config)
-
-
-class MeanOrNaN(keras.metrics.Mean):
-    """keras.metrics.Mean whose result is NaN, not 0, while nothing has been measured (a total
-    weight of 0): e.g. mpjpe_3d_cm of an epoch without a labelled 3D joint."""
-
-    def result(self):
-        return self.total / self.count
-
-
-def _all_replicas_concat(values):
-    """values (a nest of tensors [B, ...]) concatenated along axis 0 over the replicas of the
-    current tf.distribute replica context, in replica order; unchanged with one replica or
-    outside one."""
-    context = tf.distribute.get_replica_context()
-    if context is None or context.num_replicas_in_sync == 1:
-        return values
-    return context.all_gather(values, axis=0)
-
-
-def _in_multi_worker_mode():
-    """Whether the current strategy is a MultiWorkerMirroredStrategy over several workers."""
-    strategy = tf.distribute.get_strategy()
-    return (isinstance(strategy, tf.distribute.MultiWorkerMirroredStrategy)
-            and strategy.extended._in_multi_worker_mode())
 
 
 def dummy_inputs(config, batch_size=1):

@@ -3,7 +3,8 @@
 Layout (RUN = train.py --out):
   RUN/config.json                 {"model": ModelConfig fields, "train": TrainConfig fields,
                                    "data": absolute data folder, "strategy": name}
-  RUN/checkpoints/epoch-NNN.keras full model with optimizer state after epoch NNN (1-based)
+  RUN/checkpoints/epoch-NNN.keras the HUM3DILTask (network, optimizer state) after epoch
+                                  NNN (1-based)
   RUN/best.keras                  a copy of the checkpoint with the lowest validation MPJPE
   RUN/history.csv                 one row per epoch (hum3dil_tf.training.RunRecorder)
   RUN/logs/                       TensorBoard (train/ and validation/)
@@ -30,7 +31,9 @@ import zipfile
 import keras
 
 from hum3dil_tf import atomic_file
+from hum3dil_tf.losses import HUM3DILLoss
 from hum3dil_tf.model import HUM3DIL
+from hum3dil_tf.task import HUM3DILTask
 
 DEFAULT_RUNS_DIR = "runs"
 MONITOR = "val_mpjpe_3d_cm"  # best.keras has the lowest value of this history column
@@ -57,11 +60,31 @@ def atomic_write(path, write):
         raise RunError(str(error)) from error
 
 
-def load_model(path, compile=False):
-    """The HUM3DIL model saved at path (a .keras file; compile: with its optimizer state).
+def load_model(path):
+    """The HUM3DIL network saved at path (a .keras file): a training checkpoint's (a
+    HUM3DILTask) or a network's own file (the shipped model; checkpoints of earlier versions,
+    which held the network compiled with its loss).
 
     Raises FileNotFoundError when there is no such file, RunError naming it when it is not a
     whole .keras archive (truncated, another format) or holds another kind of model."""
+    model = _load(path, compile=False)
+    return model.network if isinstance(model, HUM3DILTask) else model
+
+
+def load_task(path):
+    """The HUM3DILTask saved at path with its optimizer state, to train on. A checkpoint of an
+    earlier version (the network compiled with a losses.HUM3DILLoss) comes back as the task of
+    its network, its λ and its optimizer, which holds its state. Raises as load_model."""
+    model = _load(path, compile=True)
+    if isinstance(model, HUM3DILTask):
+        return model
+    task = HUM3DILTask(model, lambda_2d=model.loss.lambda_2d)
+    task.compile(optimizer=model.optimizer)
+    return task
+
+
+def _load(path, compile):
+    """keras.saving.load_model of a HUM3DILTask or HUM3DIL file (load_model's errors)."""
     if not os.path.isfile(path):
         raise FileNotFoundError(f"{path}: no such Keras model file")
     try:
@@ -72,8 +95,11 @@ def load_model(path, compile=False):
         reason = str(error).splitlines()[0] if str(error) else type(error).__name__
         raise RunError(f"{path}: cannot load it as a .keras model saved by training "
                        f"({reason})") from error
-    if not isinstance(model, HUM3DIL):
+    if not isinstance(model, (HUM3DILTask, HUM3DIL)):
         raise RunError(f"{path}: holds a {type(model).__name__}, not a HUM3DIL model")
+    if compile and isinstance(model, HUM3DIL) and not isinstance(model.loss, HUM3DILLoss):
+        raise RunError(f"{path}: holds a network without its training state (no optimizer); "
+                       "it can start a run (--init-from) but not resume one")
     return model
 
 
@@ -220,12 +246,14 @@ class Run:
         os.makedirs(self.checkpoint_dir, exist_ok=True)
         atomic_write(self.checkpoint_path(epoch), model.save)
 
-    def last_checkpoint(self, compile=True):
-        """(epoch, model) of the newest checkpoint that loads, or (0, None) when none does.
-        Each newer one that does not load (partial, unreadable) is reported and passed over."""
+    def last_checkpoint(self, task=True):
+        """(epoch, model) of the newest checkpoint that loads, or (0, None) when none does:
+        model the HUM3DILTask with its optimizer state (load_task), or with task=False the
+        network (load_model). Each newer one that does not load (partial, unreadable) is
+        reported and passed over."""
         for epoch, path in reversed(self.checkpoints()):
             try:
-                return epoch, load_model(path, compile=compile)
+                return epoch, (load_task(path) if task else load_model(path))
             except RunError as error:
                 print(f"{error}; resuming from the checkpoint before it")
         return 0, None

@@ -30,20 +30,15 @@ import keras
 import numpy as np
 import tensorflow as tf
 
-from hum3dil_tf import devices, losses, plots, schedules
+from hum3dil_tf import devices, plots
 from hum3dil_tf.config import num_3d_per_batch
 from hum3dil_tf.data import batching, pipeline, records, schema, statistics
 from hum3dil_tf.model import build_model
 from hum3dil_tf.run import MONITOR, Run, RunError, load_model
+from hum3dil_tf.task import compile_for_training
 
 EPOCH_SEED_STRIDE = 1000003  # the data of epoch e is drawn with seed * stride + e
 COUNTED_SPLITS = ("train", "val")
-
-
-def make_optimizer(train_config, steps_per_epoch):
-    """Adam with train_config's learning-rate schedule (hum3dil_tf.schedules)."""
-    return keras.optimizers.Adam(
-        learning_rate=schedules.make_schedule(train_config, steps_per_epoch))
 
 
 STRATEGIES = ("default", "mirrored", "multi_worker")
@@ -283,19 +278,18 @@ def _train(strategy, run, model_config, train_config, data_dir, resume, strategy
     _wait_for_every_worker(strategy)  # every worker checked run_dir before the chief writes
     keras.utils.set_random_seed(train_config.seed)
     with strategy.scope():
-        start_epoch, model = run.last_checkpoint() if resume else (0, None)
-        if model is None:
-            model = build_model(model_config, dtype=train_config.precision)
+        start_epoch, task = run.last_checkpoint() if resume else (0, None)
+        if task is None:
+            network = build_model(model_config, dtype=train_config.precision)
             # The untrained model predicts the mean training pose (layers.JointHead).
             prior_m, unlabelled = statistics.pose_prior_box_m(data_dir, "train")
             if unlabelled:
                 print(f"{data_dir}/train: joints {unlabelled} have no 3D label; the "
                       "untrained model predicts them at the box centre")
-            model.set_pose_prior(prior_m)
+            network.set_pose_prior(prior_m)
             if init_from:
-                init_weights_from(model, init_from)  # the file's pose prior replaces it
-            model.compile(optimizer=make_optimizer(train_config, steps),
-                          loss=losses.HUM3DILLoss(train_config.lambda_2d))
+                init_weights_from(network, init_from)  # the file's pose prior replaces it
+            task = compile_for_training(network, train_config, steps)
     history = _history_before(run, history, start_epoch)
     if chief:
         run.remove_temporaries()
@@ -324,14 +318,14 @@ def _train(strategy, run, model_config, train_config, data_dir, resume, strategy
                 seed=train_config.seed * EPOCH_SEED_STRIDE + epoch, cache=cache)
             if cache is not None and epoch == start_epoch:
                 print(cache.summary())
-            model.fit(_shard_by_data(dataset), validation_data=val_data, initial_epoch=epoch,
+            task.fit(_shard_by_data(dataset), validation_data=val_data, initial_epoch=epoch,
                       epochs=epoch + 1, steps_per_epoch=steps, callbacks=callbacks,
                       verbose=verbose, shuffle=False)  # the pipeline shuffles
     rows = recorder.history
     if isinstance(strategy, tf.distribute.MultiWorkerMirroredStrategy):
         # Every worker lets go of the model and its data, then meets the others: a worker
         # that exited while another still held them left that one hanging at exit.
-        del model, val_data, callbacks, recorder
+        del task, val_data, callbacks, recorder
         gc.collect()
         _wait_for_every_worker(strategy)
     if not chief:

@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import os
 import re
 
 import keras
@@ -9,12 +10,15 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
-from hum3dil_tf import losses, summary
+from conftest import tiny_model_config
+from hum3dil_tf import summary
 from hum3dil_tf.camera import image_to_crop_px, project_points
 from hum3dil_tf.config import ModelConfig, TrainConfig, get_preset
 from hum3dil_tf.geometry import box_to_vehicle
 from hum3dil_tf.model import HUM3DIL, build_model, dummy_inputs
 from hum3dil_tf.rig import load_rig
+from hum3dil_tf.run import RunError, load_model, load_task
+from hum3dil_tf.task import HUM3DILTask
 
 TINY = dataclasses.replace(
     get_preset("small"), crop_height_px=32, crop_width_px=16, max_points=64,
@@ -175,18 +179,38 @@ def test_summary_json_of_another_backbone(capsys):
 
 def test_keras_save_load_round_trip(tmp_path):
     model = build_model(TINY)
-    model.compile(optimizer=keras.optimizers.Adam(1e-3), loss=losses.HUM3DILLoss(0.5))
     inputs, _ = pedestrian_batch(TINY, 40)
     path = tmp_path / "model.keras"
     model.save(path)
     loaded = keras.models.load_model(path)
-    assert loaded.config == TINY and loaded.loss.lambda_2d == 0.5
-    # compile built the optimizer of the built model (not its first step), so its state is
-    # saved and loads whole.
-    assert len(loaded.optimizer.variables) == len(model.optimizer.variables) > 2
+    assert type(loaded) is HUM3DIL and loaded.config == TINY and not loaded.compiled
     expected, got = model(inputs), loaded(inputs)
     for key in expected:
         np.testing.assert_array_equal(got[key].numpy(), expected[key].numpy())
+
+
+def test_task_save_load_round_trip(tmp_path):
+    task = HUM3DILTask(build_model(TINY), lambda_2d=0.5)
+    task.compile(optimizer=keras.optimizers.Adam(1e-3))
+    inputs, _ = pedestrian_batch(TINY, 40)
+    path = tmp_path / "task.keras"
+    task.save(path)
+    loaded = keras.models.load_model(path)
+    assert type(loaded.network) is HUM3DIL and loaded.network.config == TINY
+    assert loaded.lambda_2d == 0.5 and loaded.training_loss.lambda_2d == 0.5
+    # compile built the optimizer of the built task (not its first step), so its state is
+    # saved and loads whole.
+    assert len(loaded.optimizer.variables) == len(task.optimizer.variables) > 2
+    expected, got = task(inputs), loaded(inputs)
+    for key in expected:
+        np.testing.assert_array_equal(got[key].numpy(), expected[key].numpy())
+
+
+@pytest.mark.parametrize("argument", ["loss", "loss_weights", "metrics", "weighted_metrics"])
+def test_task_compile_refuses_a_loss_or_metrics_of_its_own(argument):
+    task = HUM3DILTask(build_model(TINY))
+    with pytest.raises(ValueError, match=f"{argument}: a HUM3DILTask's loss and metrics"):
+        task.compile(optimizer="adam", **{argument: ["mae"]})
 
 
 def test_configs_round_trip_through_json():
@@ -214,7 +238,7 @@ def test_every_trainable_weight_gets_a_gradient():
     model = build_model(TINY)
     inputs, labels = pedestrian_batch(TINY, 40)
     with tf.GradientTape() as tape:
-        terms = losses.HUM3DILLoss().terms(labels, model(inputs, training=True))
+        terms = HUM3DILTask(model).training_loss.terms(labels, model(inputs, training=True))
     gradients = tape.gradient(terms["loss"], model.trainable_variables)
     for variable, gradient in zip(model.trainable_variables, gradients):
         assert gradient is not None, variable.path
@@ -233,15 +257,15 @@ def test_every_trainable_weight_gets_a_gradient():
 
 def test_training_lowers_the_loss_and_test_step_reports_mpjpe():
     keras.utils.set_random_seed(0)  # the initial weights (else those of the tests before)
-    model = build_model(TINY)
-    model.compile(optimizer=keras.optimizers.Adam(3e-3), loss=losses.HUM3DILLoss())
+    task = HUM3DILTask(build_model(TINY))
+    task.compile(optimizer=keras.optimizers.Adam(3e-3))
     inputs, labels = pedestrian_batch(TINY, 40, batch_size=4)
-    history = model.fit(inputs, labels, batch_size=4, epochs=20, verbose=0).history
+    history = task.fit(inputs, labels, batch_size=4, epochs=20, verbose=0).history
     assert set(history) == {"loss", "loss_3d", "loss_2d", "mpjpe_3d_cm"}
     assert history["loss"][-1] < 0.7 * history["loss"][0]
-    model.reset_metrics()
-    results = model.test_step((inputs, labels))
-    outputs = model(inputs)
+    task.reset_metrics()
+    results = task.test_step((inputs, labels))
+    outputs = task.network(inputs)
     errors_m = np.linalg.norm(outputs["keypoints_3d_box"].numpy()
                               - labels["keypoints_3d_box"].numpy(), axis=-1)
     np.testing.assert_allclose(results["mpjpe_3d_cm"].numpy(), 100 * errors_m.mean(), rtol=1e-4)
@@ -258,9 +282,50 @@ def test_train_step_scales_the_loss_for_a_loss_scale_optimizer():
     for optimizer in (keras.optimizers.SGD(0.1),
                       keras.optimizers.LossScaleOptimizer(keras.optimizers.SGD(0.1))):
         keras.utils.set_random_seed(0)
-        model = build_model(TINY)
-        model.compile(optimizer=optimizer, loss=losses.HUM3DILLoss(), run_eagerly=True)
-        model.train_on_batch(inputs, labels)
-        weights.append(model.get_weights())
+        task = HUM3DILTask(build_model(TINY))
+        task.compile(optimizer=optimizer, run_eagerly=True)
+        task.train_on_batch(inputs, labels)
+        weights.append(task.network.get_weights())
     for plain, scaled in zip(*weights):
         np.testing.assert_allclose(scaled, plain, rtol=1e-5, atol=1e-7)
+
+
+# Written by the training code before the network and its task were apart (commit 6e846f6):
+# tiny_model_config(), seed 0, HUM3DIL compiled with Adam(1e-3) and HUM3DILLoss(0.3), two
+# train_on_batch steps on pedestrian_batch(config, 40); the .npz holds that batch (x/, y/), the
+# model's outputs on it (out/) and the optimizer's iterations.
+BEFORE_TASK = os.path.join(os.path.dirname(__file__), "data", "checkpoint_before_task")
+
+
+def test_a_checkpoint_written_before_the_task_loads_as_its_network_with_its_outputs():
+    stored = np.load(BEFORE_TASK + ".npz")
+    network = load_model(BEFORE_TASK + ".keras")
+    assert type(network) is HUM3DIL and network.config == tiny_model_config()
+    x = {key[2:]: tf.constant(stored[key]) for key in stored.files if key.startswith("x/")}
+    outputs = network(x)
+    for key in outputs:
+        np.testing.assert_array_equal(outputs[key].numpy(), stored[f"out/{key}"])
+
+
+def test_a_checkpoint_written_before_the_task_resumes_with_its_lambda_and_optimizer():
+    stored = np.load(BEFORE_TASK + ".npz")
+    task = load_task(BEFORE_TASK + ".keras")
+    assert type(task) is HUM3DILTask and task.lambda_2d == 0.3
+    assert int(task.optimizer.iterations.numpy()) == int(stored["iterations"]) == 2
+    fresh = HUM3DILTask(build_model(tiny_model_config()))
+    fresh.compile(optimizer=keras.optimizers.Adam(1e-3))
+    assert len(task.optimizer.variables) == len(fresh.optimizer.variables) > 2
+    assert any(np.abs(np.asarray(v)).max() > 0 for v in task.optimizer.variables[2:])  # moments
+    x = {key[2:]: tf.constant(stored[key]) for key in stored.files if key.startswith("x/")}
+    y = {key[2:]: tf.constant(stored[key]) for key in stored.files if key.startswith("y/")}
+    logs = task.train_on_batch(x, y, return_dict=True)
+    assert int(task.optimizer.iterations.numpy()) == 3 and np.isfinite(logs["loss"])
+
+
+def test_a_network_file_cannot_resume_a_run(tmp_path):
+    path = str(tmp_path / "network.keras")
+    build_model(TINY).save(path)
+    assert type(load_model(path)) is HUM3DIL
+    with pytest.raises(RunError, match="network.keras: holds a network without its training "
+                                       "state"):
+        load_task(path)

@@ -354,14 +354,14 @@ def fewest_points_batch(mixed_root):
 
 @pytest.mark.parametrize("backbone", ["transformer", "pointnet", "pointnet++"])
 def test_a_model_gives_the_same_loss_on_a_bucketed_batch(fewest_points_batch, backbone):
-    from hum3dil_tf import losses
     from hum3dil_tf.model import build_model
+    from hum3dil_tf.task import HUM3DILTask
 
     config = _bucketed_loss_config(backbone=backbone)
     x, y = fewest_points_batch
     assert x["points_mask"].shape[1] < config.max_points
     model = build_model(config)
-    loss = losses.HUM3DILLoss()
+    loss = HUM3DILTask(model).training_loss
     outputs = [model(inputs, training=True) for inputs in (x, padded_to(x, config.max_points))]
     for key in ("keypoints_3d_box", "keypoints_2d"):
         np.testing.assert_allclose(outputs[0][key], outputs[1][key], rtol=1e-5, atol=1e-5)

@@ -6,7 +6,6 @@ import dataclasses
 import math
 import os
 
-import keras
 import numpy as np
 import pytest
 
@@ -15,8 +14,8 @@ from conftest import tiny_model_config
 from hum3dil_tf import schedules, training
 from hum3dil_tf.config import MAX_COUNT, TrainConfig
 from hum3dil_tf.data import statistics
-from hum3dil_tf.model import MeanOrNaN
-from hum3dil_tf.run import Run
+from hum3dil_tf.run import Run, load_model
+from hum3dil_tf.task import MeanOrNaN
 
 TRAIN_FIELDS = dict(batch_size=4, frac_3d=0.25, epochs=1, steps_per_epoch=3, learning_rate=1e-3,
                     seed=7, augment=True)
@@ -152,7 +151,7 @@ def test_frac_3d_0_trains_from_the_box_centre_without_3d_labels(two_d_only_data,
         "mpjpe_3d_cm"])
     assert np.isfinite(row["loss"]) and row["loss_3d"] == 0 and row["loss_2d"] > 0
     assert np.isfinite(row["val_mpjpe_3d_cm"])
-    model = keras.saving.load_model(str(run / "checkpoints" / "epoch-001.keras"), compile=False)
+    model = load_model(str(run / "checkpoints" / "epoch-001.keras"))
     assert not np.asarray(model.joint_head.pose_prior).any()
 
 

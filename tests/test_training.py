@@ -14,11 +14,12 @@ import pytest
 import train as train_cli
 import train_process
 from conftest import tiny_model_config
-from hum3dil_tf import losses, training
+from hum3dil_tf import training
 from hum3dil_tf.config import TrainConfig, get_preset
 from hum3dil_tf.data import pipeline, schema, statistics
 from hum3dil_tf.model import build_model
-from hum3dil_tf.run import Run, RunError
+from hum3dil_tf.run import Run, RunError, load_model
+from hum3dil_tf.task import compile_for_training
 
 def _train_config(**overrides):
     fields = dict(batch_size=4, frac_3d=0.25, epochs=2, steps_per_epoch=3, learning_rate=1e-3,
@@ -65,8 +66,7 @@ def test_run_folder_layout_and_resume_matches_uninterrupted(synthetic_data, grap
     assert os.listdir(os.path.join(whole, "logs"))  # TensorBoard events
     assert all(np.isfinite(row["val_mpjpe_3d_cm"]) for row in history)
     # A fresh run starts its head about the mean training pose (the prior is not trained).
-    prior = keras.saving.load_model(os.path.join(whole, "checkpoints", "epoch-002.keras"),
-                                    compile=False).joint_head.pose_prior
+    prior = load_model(os.path.join(whole, "checkpoints", "epoch-002.keras")).joint_head.pose_prior
     np.testing.assert_allclose(np.asarray(prior), statistics.mean_pose_box_m(synthetic_data),
                                atol=1e-6)
 
@@ -246,9 +246,8 @@ def test_train_step_fits_one_batch_from_the_mean_pose(synthetic_data):
                                             seed=0)))
     model = build_model(config)
     model.set_pose_prior(statistics.mean_pose_box_m(synthetic_data, "train"))
-    model.compile(optimizer=training.make_optimizer(_train_config(learning_rate=1e-2), 1),
-                  loss=losses.HUM3DILLoss(TrainConfig.lambda_2d))
-    step_losses = [model.train_on_batch(x, y, return_dict=True)["loss"] for _ in range(60)]
+    task = compile_for_training(model, _train_config(learning_rate=1e-2), 1)
+    step_losses = [task.train_on_batch(x, y, return_dict=True)["loss"] for _ in range(60)]
     assert all(np.isfinite(step_losses))
     assert step_losses[-1] < 0.6 * step_losses[0], step_losses
 

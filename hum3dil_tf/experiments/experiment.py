@@ -23,12 +23,13 @@ import time
 
 import keras
 
-from hum3dil_tf import devices, evaluation, losses, training
+from hum3dil_tf import devices, evaluation, training
 from hum3dil_tf.data import batching, pipeline
 from hum3dil_tf.json_file import write_json
 from hum3dil_tf.model import build_model
 from hum3dil_tf.quiet import quiet_worker
 from hum3dil_tf.run import ADDED_TRAIN_FIELDS, Run
+from hum3dil_tf.task import compile_for_training
 
 RECORD_FILE = "experiment.json"
 SPLITS = ("val", "test")
@@ -69,7 +70,7 @@ def run_experiment(model_config, train_config, data_dir, run_dir, verbose=2):
     training.train(model_config, train_config, data_dir, run_dir, resume=run.exists(),
                    verbose=verbose)
     train_seconds = time.perf_counter() - start
-    _, model = run.last_checkpoint(compile=False)
+    _, model = run.last_checkpoint(task=False)
     record = dict(configs, params=model.count_params(), train_seconds=train_seconds,
                   train_cpus=len(devices.usable_cpus()))
     for split in SPLITS:
@@ -168,17 +169,15 @@ def seconds_per_step(model_config, train_config, data_dir, timed_steps=20):
     Times `timed_steps` steps of model.fit after WARMUP_STEPS steps that trace the graph.
     """
     keras.utils.set_random_seed(train_config.seed)
-    model = build_model(model_config)
-    model.compile(optimizer=training.make_optimizer(train_config, timed_steps),
-                  loss=losses.HUM3DILLoss(train_config.lambda_2d))
+    task = compile_for_training(build_model(model_config), train_config, timed_steps)
     dataset = pipeline.train_dataset(
         data_dir, "train", model_config, train_config.batch_size,
         frac_3d=train_config.frac_3d, point_buckets=train_config.point_buckets,
         augment=train_config.augment, seed=train_config.seed,
         cache=batching.ExampleCache() if train_config.cache_examples else None)
-    model.fit(dataset, steps_per_epoch=WARMUP_STEPS, epochs=1, verbose=0)
+    task.fit(dataset, steps_per_epoch=WARMUP_STEPS, epochs=1, verbose=0)
     start = time.perf_counter()
-    model.fit(dataset, steps_per_epoch=timed_steps, epochs=1, verbose=0)
+    task.fit(dataset, steps_per_epoch=timed_steps, epochs=1, verbose=0)
     return (time.perf_counter() - start) / timed_steps
 
 
