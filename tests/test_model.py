@@ -297,11 +297,17 @@ def test_train_step_scales_the_loss_for_a_loss_scale_optimizer():
 BEFORE_TASK = os.path.join(os.path.dirname(__file__), "data", "checkpoint_before_task")
 
 
+def _stored(stored, prefix):
+    """The tensors of the .npz `stored` whose names start with prefix, by the rest of the name."""
+    return {key[len(prefix):]: tf.constant(stored[key]) for key in stored.files
+            if key.startswith(prefix)}
+
+
 def test_a_checkpoint_written_before_the_task_loads_as_its_network_with_its_outputs():
     stored = np.load(BEFORE_TASK + ".npz")
     network = load_model(BEFORE_TASK + ".keras")
     assert type(network) is HUM3DIL and network.config == tiny_model_config()
-    x = {key[2:]: tf.constant(stored[key]) for key in stored.files if key.startswith("x/")}
+    x = _stored(stored, "x/")
     outputs = network(x)
     for key in outputs:
         np.testing.assert_array_equal(outputs[key].numpy(), stored[f"out/{key}"])
@@ -316,8 +322,8 @@ def test_a_checkpoint_written_before_the_task_resumes_with_its_lambda_and_optimi
     fresh.compile(optimizer=keras.optimizers.Adam(1e-3))
     assert len(task.optimizer.variables) == len(fresh.optimizer.variables) > 2
     assert any(np.abs(np.asarray(v)).max() > 0 for v in task.optimizer.variables[2:])  # moments
-    x = {key[2:]: tf.constant(stored[key]) for key in stored.files if key.startswith("x/")}
-    y = {key[2:]: tf.constant(stored[key]) for key in stored.files if key.startswith("y/")}
+    x = _stored(stored, "x/")
+    y = _stored(stored, "y/")
     logs = task.train_on_batch(x, y, return_dict=True)
     assert int(task.optimizer.iterations.numpy()) == 3 and np.isfinite(logs["loss"])
 
