@@ -77,8 +77,8 @@ def measure_inference(run, inputs, repeats, batch_repeats):
 def training_labels(batch_size):
     """Labels of the shapes the loss reads (values do not change the step's cost)."""
     rng = np.random.default_rng(0)
-    return {"keypoints_3d_box": tf.constant(rng.normal(0, 0.3, (batch_size, NUM_JOINTS, 3)),
-                                            tf.float32),
+    return {"keypoints_3d": tf.constant(rng.normal(0, 0.3, (batch_size, NUM_JOINTS, 3)),
+                                        tf.float32),
             "keypoints_3d_visibility": tf.ones([batch_size, NUM_JOINTS]),
             "keypoints_2d": tf.constant(rng.uniform(0, 1000, (batch_size, NUM_JOINTS, 2)),
                                         tf.float32),

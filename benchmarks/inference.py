@@ -91,10 +91,10 @@ def model_inputs(config, serving, pad_to=None):
     masked rows to pad_to."""
     inputs = signature.preprocess({k: tf.constant(v) for k, v in serving.items()}, config)
     if pad_to is not None:
-        extra = [[0, 0], [0, pad_to - inputs["points_box"].shape[1]]]
-        inputs.update(points_box=tf.pad(inputs["points_box"], extra + [[0, 0]]),
+        extra = [[0, 0], [0, pad_to - inputs["points_vehicle"].shape[1]]]
+        inputs.update(points_vehicle=tf.pad(inputs["points_vehicle"], extra + [[0, 0]]),
                       points_mask=tf.pad(inputs["points_mask"], extra))
-    return {key: tf.identity(value) for key, value in inputs.items()}
+    return tf.nest.map_structure(tf.identity, inputs)
 
 
 def _contraction_flops(op):
@@ -137,7 +137,7 @@ def _part(op_name):
 def count_flops(model, inputs):
     """{part: FLOPs} of model(inputs) over the whole batch, counted on its traced graph
     (CONTRACTION_OPS, module docstring), and "total"."""
-    specs = {key: tf.TensorSpec(value.shape, value.dtype) for key, value in inputs.items()}
+    specs = tf.nest.map_structure(lambda value: tf.TensorSpec(value.shape, value.dtype), inputs)
     graph = tf.function(lambda x: model(x, training=False)).get_concrete_function(specs).graph
     flops = dict.fromkeys(("unet", "backbone_dense", "backbone_attention", "other"), 0)
     for op in graph.get_operations():
@@ -219,7 +219,7 @@ def points_scaling(model, config, runners, repeats):
         seconds = common.time_interleaved([lambda x=x, run=run: run(x) for x in timed], repeats)
         for i, (num_points, _, served, _, reference) in enumerate(cases):
             latency = common.percentiles_ms(seconds[i])
-            row = {"num_points": num_points, "point_tokens": int(served["points_box"].shape[1]),
+            row = {"num_points": num_points, "point_tokens": int(served["points_vehicle"].shape[1]),
                    "latency_ms_p50": latency["p50"], "latency_ms_p90": latency["p90"],
                    "gflops_per_example": count_flops(model, served)["total"] / 1e9,
                    "max_abs_diff_vs_padded": _max_abs_diff(run(calls[i][0]), reference)}
@@ -295,7 +295,7 @@ def run_benchmark(preset, batch_size, num_points, repeats, batch_repeats, scalin
         figures[name] = measure_runtime(run, inputs[1], inputs[batch_size], batch_size,
                                         repeats, batch_repeats)
         figures[name]["point_tokens"] = int(
-            (padded if name == PADDED else served)[1]["points_box"].shape[1])
+            (padded if name == PADDED else served)[1]["points_vehicle"].shape[1])
     print("measuring the cost per point count ...", flush=True)
     scaling = points_scaling(model, config, runners, scaling_repeats)
     matmul_end = common.matmul_gflops()

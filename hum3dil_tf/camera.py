@@ -38,6 +38,9 @@ from tensorflow_graphics.geometry.transformation import rotation_matrix_3d
 CALIBRATION_KEYS = ("intrinsic", "extrinsic", "width", "height", "rolling_shutter_direction")
 IMAGE_METADATA_KEYS = ("pose", "velocity", "pose_timestamp", "shutter", "camera_trigger_time",
                        "camera_readout_done_time", "frame_pose")
+# One camera image's calibration and image metadata: the `camera` group that examples and the
+# model's inputs carry (docs/CONTRACTS.md); project_into_image splits it.
+CAMERA_KEYS = CALIBRATION_KEYS + IMAGE_METADATA_KEYS
 
 TOP_TO_BOTTOM, LEFT_TO_RIGHT, BOTTOM_TO_TOP, RIGHT_TO_LEFT, GLOBAL_SHUTTER = 1, 2, 3, 4, 5
 MIN_RADIAL_DISTORTION, MAX_RADIAL_DISTORTION = 0.8, 1.2
@@ -350,6 +353,16 @@ def project_points(points_vehicle, calibration, image_metadata=None):
     uv_px, lens_valid = _image(point, cast(calibration["intrinsic"]),
                                cast(calibration["width"]), cast(calibration["height"]))
     return uv_px, point[..., 0], lens_valid & solved
+
+
+def project_into_image(points_vehicle, camera_inputs):
+    """project_points with one camera group: camera_inputs, a dict of CAMERA_KEYS (an
+    example's or the model inputs' `camera`), is split into its calibration and image
+    metadata here, the one place that splits it. Raises ValueError naming a missing key."""
+    _missing("camera", camera_inputs, CAMERA_KEYS)
+    return project_points(points_vehicle,
+                          {key: camera_inputs[key] for key in CALIBRATION_KEYS},
+                          {key: camera_inputs[key] for key in IMAGE_METADATA_KEYS})
 
 
 def image_to_crop_px(uv_px, crop_box, crop_width_px, crop_height_px):

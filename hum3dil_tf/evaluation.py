@@ -78,7 +78,7 @@ def _labels(x, y, metadata, labels):
     return {
         "id": metadata["id"].numpy().astype(str),
         "class": metadata["class"].numpy().astype(str),
-        "keypoints_3d": geometry.box_to_vehicle(y["keypoints_3d_box"], x["box_3d"]).numpy(),
+        "keypoints_3d": y["keypoints_3d"].numpy(),
         "keypoints_3d_visibility": y["keypoints_3d_visibility"].numpy(),
         "keypoints_2d": y["keypoints_2d"].numpy(),
         "keypoints_2d_visibility": y["keypoints_2d_visibility"].numpy(),
@@ -144,9 +144,7 @@ def mean_pose_baseline(data_dir, split, config, batch_size=64, box_noise=None,
         batch_pose_box_m = tf.broadcast_to(mean_pose_box_m,
                                            [tf.shape(x["box_3d"])[0], NUM_JOINTS, 3])
         placed = geometry.box_to_vehicle(batch_pose_box_m, x["box_3d"])
-        uv_px, _, _ = camera.project_points(
-            placed, {key: x[key] for key in camera.CALIBRATION_KEYS},
-            {key: x[key] for key in camera.IMAGE_METADATA_KEYS})
+        uv_px, _, _ = camera.project_into_image(placed, x["camera"])
         parts.append(dict(_labels(x, y, metadata, labels), keypoints_3d_pred=placed.numpy(),
                           keypoints_2d_pred=uv_px.numpy()))
     return _concatenate(parts, data_dir, split)

@@ -96,10 +96,12 @@ class HUM3DILLoss(keras.losses.Loss):
         """{"loss", "loss_3d" (m), "loss_2d" (px)}, float32 scalars: this replica's share of
         the global batch's terms (all_replicas_sum of them: the global batch's terms).
 
-        labels: keypoints_3d_box [B, 14, 3], keypoints_3d_visibility [B, 14], keypoints_2d
-        [B, 14, 2], keypoints_2d_visibility [B, 14]; outputs: keypoints_3d_box [B, 14, 3],
-        keypoints_2d [B, 14, 2], keypoints_2d_valid [B, 14] (bool, or 0/1)."""
-        term_3d = loss_3d(outputs["keypoints_3d_box"], labels["keypoints_3d_box"],
+        labels: keypoints_3d [B, 14, 3] (vehicle frame, m), keypoints_3d_visibility [B, 14],
+        keypoints_2d [B, 14, 2], keypoints_2d_visibility [B, 14]; outputs: keypoints_3d
+        [B, 14, 3] (vehicle frame, m), keypoints_2d [B, 14, 2], keypoints_2d_valid [B, 14]
+        (bool, or 0/1). L3D is the same in the vehicle frame as in the box frame (a rigid
+        motion keeps distances)."""
+        term_3d = loss_3d(outputs["keypoints_3d"], labels["keypoints_3d"],
                           labels["keypoints_3d_visibility"], across_replicas=True)
         term_2d = loss_2d(outputs["keypoints_2d"], tf.cast(outputs["keypoints_2d_valid"], tf.bool),
                           labels["keypoints_2d"], labels["keypoints_2d_visibility"],

@@ -1,25 +1,25 @@
 """The HUM3DIL network (paper §2.2) as a keras.Model; hum3dil_tf.task trains it.
 
-Inputs and outputs are the dicts of docs/CONTRACTS.md. Data flow: points (box frame) ->
-vehicle frame -> camera projection -> crop pixels; depth image D; U-Net on [RGB; D] -> F;
-F sampled at each point; point tokens [K, F_i, P~_i]; backbone -> one feature per joint;
-linear head -> joints in the box frame -> vehicle frame -> projected into the image.
+Inputs and outputs are the dicts of docs/CONTRACTS.md. Data flow: points (vehicle frame) ->
+camera projection -> crop pixels; depth image D; U-Net on [RGB; D] -> F; F sampled at each
+point; the points moved into the box frame; point tokens [K, F_i, P~_i]; backbone -> one
+feature per joint; linear head -> joints in the box frame -> vehicle frame -> projected into
+the image.
 """
 
 import keras
 import numpy as np
 import tensorflow as tf
 
-from hum3dil_tf.camera import CALIBRATION_KEYS, IMAGE_METADATA_KEYS, image_to_crop_px
+from hum3dil_tf.camera import CAMERA_KEYS, image_to_crop_px
 from hum3dil_tf.config import ModelConfig
-from hum3dil_tf.geometry import box_to_vehicle
+from hum3dil_tf.geometry import box_to_vehicle, vehicle_to_box
 from hum3dil_tf.keypoints import NUM_JOINTS
 from hum3dil_tf.layers import (CameraProjection, DepthMap, JointHead, PixelSampling,
                                PointNet2Encoder, PointNetEncoder, PointTokens,
                                TransformerEncoder, UNet)
 
-INPUT_KEYS = ("image", "crop_box", "points_box", "points_mask", "box_3d",
-              *CALIBRATION_KEYS, *IMAGE_METADATA_KEYS)
+INPUT_KEYS = ("image", "crop_box", "points_vehicle", "points_mask", "box_3d", "camera")
 
 
 def make_backbone(config, dtype=None):
@@ -105,9 +105,10 @@ class HUM3DIL(keras.Model):
         """Channels of the U-Net's input."""
         return 3 * self.config.use_rgb + self.config.use_depth
 
-    def build(self, inputs_shape):
-        batch, num_points = inputs_shape["points_box"][:2]
+    def build(self, inputs_shape=None):
+        # The weights depend on the config alone: any batch and number of points.
         c = self.config
+        batch, num_points = None, None
         self.unet.build((batch, c.crop_height_px, c.crop_width_px, self.image_channels))
         points_shape = (batch, num_points, 3)
         token_input_shapes = ((batch, 9), (batch, 2), (batch, num_points, c.feature_dim),
@@ -117,15 +118,27 @@ class HUM3DIL(keras.Model):
                             points_shape)
         self.joint_head.build((batch, NUM_JOINTS, c.embed_dim))
 
+    def build_from_config(self, config):
+        # A file records the input shapes of the version that wrote it (before the points
+        # entered in the vehicle frame: points_box, and the camera's keys beside the others).
+        # Keras keeps them for a SavedModel's default signature; the weights depend on the
+        # config alone, so a file of any version builds with this version's inputs.
+        self.build(input_shapes(self.config))
+
     def _check_inputs(self, inputs):
         missing = [key for key in INPUT_KEYS if key not in inputs]
         if missing:
             raise ValueError(f"inputs: missing keys {missing}; expected {list(INPUT_KEYS)}")
+        missing = [key for key in CAMERA_KEYS if key not in inputs["camera"]]
+        if missing:
+            raise ValueError(f"inputs['camera']: missing keys {missing}; expected "
+                             f"{list(CAMERA_KEYS)}")
         c = self.config
-        num_points = inputs["points_box"].shape[1]
+        num_points = inputs["points_vehicle"].shape[1]
         for key, expected in (("image", (c.crop_height_px, c.crop_width_px, 3)),
                               ("crop_box", (4,)), ("box_3d", (7,)),
-                              ("points_box", (num_points, 3)), ("points_mask", (num_points,))):
+                              ("points_vehicle", (num_points, 3)),
+                              ("points_mask", (num_points,))):
             shape = tuple(inputs[key].shape)
             if shape[1:] != expected:
                 raise ValueError(f"{key}: expected shape [B, {', '.join(map(str, expected))}], "
@@ -134,11 +147,10 @@ class HUM3DIL(keras.Model):
     def call(self, inputs, training=None):
         self._check_inputs(inputs)
         c = self.config
-        calibration = {key: inputs[key] for key in CALIBRATION_KEYS}
-        image_metadata = {key: inputs[key] for key in IMAGE_METADATA_KEYS}
-        points_box, mask, box_3d = inputs["points_box"], inputs["points_mask"], inputs["box_3d"]
-        uv_px, depth_m, valid = self.camera_projection(
-            box_to_vehicle(points_box, box_3d), calibration, image_metadata)
+        camera = inputs["camera"]
+        points_vehicle, mask, box_3d = (inputs["points_vehicle"], inputs["points_mask"],
+                                        inputs["box_3d"])
+        uv_px, depth_m, valid = self.camera_projection(points_vehicle, camera)
         crop_uv_px = image_to_crop_px(uv_px, inputs["crop_box"], c.crop_width_px,
                                       c.crop_height_px)
         projected = mask * tf.cast(valid, mask.dtype)  # real points with a valid projection
@@ -147,14 +159,15 @@ class HUM3DIL(keras.Model):
             channels.append(self.depth_map(crop_uv_px, depth_m, projected))
         features = self.unet(tf.concat(channels, axis=-1), training=training)
         pixel_features = self.pixel_sampling(features, crop_uv_px, projected)
-        image_size_px = tf.stack([inputs["width"], inputs["height"]], axis=-1)
-        tokens = self.point_tokens(inputs["intrinsic"], image_size_px, pixel_features,
+        # Padding rows are +0 in the box frame, whatever they hold in the vehicle frame.
+        points_box = tf.where(mask[..., None] > 0, vehicle_to_box(points_vehicle, box_3d), 0.0)
+        image_size_px = tf.stack([camera["width"], camera["height"]], axis=-1)
+        tokens = self.point_tokens(camera["intrinsic"], image_size_px, pixel_features,
                                    points_box, mask)
         joint_features = self.backbone(tokens, points_box, mask, training=training)
         keypoints_3d_box = self.joint_head(joint_features)
         keypoints_3d = box_to_vehicle(keypoints_3d_box, box_3d)
-        keypoints_2d, _, keypoints_2d_valid = self.camera_projection(
-            keypoints_3d, calibration, image_metadata)
+        keypoints_2d, _, keypoints_2d_valid = self.camera_projection(keypoints_3d, camera)
         return {"keypoints_3d_box": keypoints_3d_box, "keypoints_3d": keypoints_3d,
                 "keypoints_2d": keypoints_2d, "keypoints_2d_valid": keypoints_2d_valid}
 
@@ -179,9 +192,11 @@ def dummy_inputs(config, batch_size=1):
     values = {
         "image": np.zeros((config.crop_height_px, config.crop_width_px, 3)),
         "crop_box": np.array([x_min, y_min, x_min + crop_w, y_min + crop_h]),
-        "points_box": np.zeros((config.max_points, 3)),
+        "points_vehicle": np.zeros((config.max_points, 3)),
         "points_mask": np.zeros(config.max_points),
         "box_3d": np.array([10.0, 0.0, 0.0, 0.8, 0.8, 1.8, 0.0]),
+    }
+    camera = {
         "intrinsic": np.array([1000.0, 1000.0, width_px / 2, height_px / 2, 0, 0, 0, 0, 0]),
         "extrinsic": np.eye(4), "width": np.array(width_px), "height": np.array(height_px),
         "rolling_shutter_direction": np.array(5),
@@ -189,9 +204,17 @@ def dummy_inputs(config, batch_size=1):
         "shutter": np.array(0.0), "camera_trigger_time": np.array(0.0),
         "camera_readout_done_time": np.array(0.0), "frame_pose": np.eye(4),
     }
-    return {key: tf.constant(np.broadcast_to(value, (batch_size, *np.shape(value))),
-                             tf.int32 if key == "rolling_shutter_direction" else tf.float32)
-            for key, value in values.items()}
+    def batched(key, value):
+        return tf.constant(np.broadcast_to(value, (batch_size, *np.shape(value))),
+                           tf.int32 if key == "rolling_shutter_direction" else tf.float32)
+    inputs = {key: batched(key, value) for key, value in values.items()}
+    inputs["camera"] = {key: batched(key, value) for key, value in camera.items()}
+    return inputs
+
+
+def input_shapes(config):
+    """The shapes of the model's input dict (docs/CONTRACTS.md), batch None: dummy_inputs'."""
+    return tf.nest.map_structure(lambda value: (None, *value.shape[1:]), dummy_inputs(config))
 
 
 def build_model(config, dtype=None):

@@ -10,7 +10,7 @@ import os
 
 import numpy as np
 
-from hum3dil_tf import box_noise_curve, camera, geometry, metrics, plots
+from hum3dil_tf import box_noise_curve, camera, metrics, plots
 from hum3dil_tf.atomic_file import atomic_write_text
 from hum3dil_tf.data import pipeline
 from hum3dil_tf.rig import load_rig
@@ -97,10 +97,7 @@ def split_reader(data_dir, split, config, batch_size=32, box_noise=None):
 def _crops_and_points(x, config):
     """The batch's crops (uint8) and its real points that land in the image, in crop pixels
     and depth (m)."""
-    uv_px, depth_m, valid = camera.project_points(
-        geometry.box_to_vehicle(x["points_box"], x["box_3d"]),
-        {key: x[key] for key in camera.CALIBRATION_KEYS},
-        {key: x[key] for key in camera.IMAGE_METADATA_KEYS})
+    uv_px, depth_m, valid = camera.project_into_image(x["points_vehicle"], x["camera"])
     crop_px = camera.image_to_crop_px(uv_px, x["crop_box"], config.crop_width_px,
                                       config.crop_height_px).numpy()
     shown = (x["points_mask"] > 0) & valid

@@ -99,7 +99,7 @@ class HUM3DILTask(workarounds.SkipSymbolicBuildWhenBuilt, keras.Model):
         returns every metric's result (the logs of the step)."""
         labelled_3d = y["keypoints_3d_visibility"] > 0
         errors_cm = metrics.CM_PER_M * losses.joint_distances(
-            y_pred["keypoints_3d_box"], y["keypoints_3d_box"], labelled_3d, epsilon=0.0)
+            y_pred["keypoints_3d"], y["keypoints_3d"], labelled_3d, epsilon=0.0)
         # The global batch's errors (every replica's, in batch order), so that each replica's
         # metric is the global one. Weighted by joint: over an epoch this is MPJPE over all
         # labelled 3D joints.

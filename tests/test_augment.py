@@ -52,12 +52,14 @@ def make_example(seed=0, num_points=50, direction=None, velocity=MOVING, extrins
         "crop_box": f32([800.0, 500.0, 880.0, 700.0]),
         "box_2d": f32([810.0, 510.0, 870.0, 690.0]),
         "points": f32(points), "box_3d": f32([*centre, 0.8, 0.6, 1.8, heading]),
-        "intrinsic": f32(front["intrinsic"]), "extrinsic": f32(extrinsic),
-        "width": f32(width), "height": f32(height),
-        "rolling_shutter_direction": tf.constant(
-            front["rolling_shutter_direction"] if direction is None else direction, tf.int32),
-        **{name: tf.cast(value, tf.float32) for name, value in recentred.items()},
-        "velocity": f32(velocity),
+        "camera": {
+            "intrinsic": f32(front["intrinsic"]), "extrinsic": f32(extrinsic),
+            "width": f32(width), "height": f32(height),
+            "rolling_shutter_direction": tf.constant(
+                front["rolling_shutter_direction"] if direction is None else direction,
+                tf.int32),
+            **{name: tf.cast(value, tf.float32) for name, value in recentred.items()},
+            "velocity": f32(velocity)},
         "keypoints_3d": f32(joints),
         "keypoints_3d_visibility": tf.constant(rng.integers(0, 3, 14), tf.int32),
         "keypoints_2d": f32(uv_px),
@@ -65,23 +67,20 @@ def make_example(seed=0, num_points=50, direction=None, velocity=MOVING, extrins
     }
 
 
-def calibration_of(example):
-    return {key: example[key] for key in camera.CALIBRATION_KEYS}
-
-
-def metadata_of(example):
-    return {key: example[key] for key in camera.IMAGE_METADATA_KEYS}
+def global_shutter_of(example):
+    """The calibration of example's camera, taken as a global shutter without motion."""
+    calibration = {key: example["camera"][key] for key in camera.CALIBRATION_KEYS}
+    return dict(calibration, rolling_shutter_direction=5)
 
 
 def test_flipped_joints_project_onto_the_flipped_keypoints():
     example = make_example()
     flipped = flip_example(example)
-    global_shutter = dict(calibration_of(flipped), rolling_shutter_direction=5)
-    uv_px, _, valid = camera.project_points(flipped["keypoints_3d"], global_shutter)
+    uv_px, _, valid = camera.project_points(flipped["keypoints_3d"], global_shutter_of(flipped))
     assert valid.numpy().all()
     np.testing.assert_allclose(uv_px, flipped["keypoints_2d"], atol=2e-3)
     # Left and right trade places; u is mirrored.
-    width = example["width"].numpy()
+    width = example["camera"]["width"].numpy()
     original = example["keypoints_2d"].numpy()
     np.testing.assert_allclose(flipped["keypoints_2d"][:, 0], width - original[FLIP_INDEX, 0])
     np.testing.assert_array_equal(flipped["keypoints_2d"][:, 1], original[FLIP_INDEX, 1])
@@ -95,15 +94,16 @@ def test_flipped_joints_project_onto_the_flipped_keypoints():
 def test_flip_mirrors_the_rolling_shutter_projection(direction):
     example = make_example(direction=direction)
     flipped = flip_example(example)
-    assert flipped["rolling_shutter_direction"] == {2: 4, 4: 2}.get(direction, direction)
-    uv_px, _, valid = camera.project_points(example["points"], calibration_of(example),
-                                            metadata_of(example))
-    flipped_uv_px, _, flipped_valid = camera.project_points(
-        flipped["points"], calibration_of(flipped), metadata_of(flipped))
+    assert flipped["camera"]["rolling_shutter_direction"] == {2: 4, 4: 2}.get(direction,
+                                                                              direction)
+    uv_px, _, valid = camera.project_into_image(example["points"], example["camera"])
+    flipped_uv_px, _, flipped_valid = camera.project_into_image(flipped["points"],
+                                                                flipped["camera"])
     assert valid.numpy().all() and flipped_valid.numpy().all()
-    global_uv_px, _, _ = camera.project_points(example["points"], calibration_of(example))
+    calibration = {key: example["camera"][key] for key in camera.CALIBRATION_KEYS}
+    global_uv_px, _, _ = camera.project_points(example["points"], calibration)  # no motion
     assert np.abs(global_uv_px - uv_px).max() > 1.0  # the motion matters here
-    width = example["width"].numpy()
+    width = example["camera"]["width"].numpy()
     np.testing.assert_allclose(flipped_uv_px[:, 0], width - uv_px[:, 0], atol=1e-2)
     np.testing.assert_allclose(flipped_uv_px[:, 1], uv_px[:, 1], atol=1e-2)
 
@@ -112,15 +112,16 @@ def test_flip_mirrors_image_crop_box_and_intrinsic():
     example = make_example()
     flipped = flip_example(example)
     np.testing.assert_array_equal(flipped["image"], example["image"].numpy()[:, ::-1])
-    width = example["width"].numpy()
+    width = example["camera"]["width"].numpy()
     np.testing.assert_allclose(flipped["crop_box"], [width - 880.0, 500.0, width - 800.0, 700.0])
     np.testing.assert_allclose(flipped["box_2d"], [width - 870.0, 510.0, width - 810.0, 690.0])
-    intrinsic = example["intrinsic"].numpy()
+    intrinsic = example["camera"]["intrinsic"].numpy()
     expected = intrinsic.copy()
     expected[2], expected[7] = width - intrinsic[2], -intrinsic[7]
-    np.testing.assert_allclose(flipped["intrinsic"], expected)
-    for key in ("extrinsic", "frame_pose", "id", "width", "height"):
-        np.testing.assert_array_equal(flipped[key], example[key])
+    np.testing.assert_allclose(flipped["camera"]["intrinsic"], expected)
+    for key in ("extrinsic", "frame_pose", "width", "height"):
+        np.testing.assert_array_equal(flipped["camera"][key], example["camera"][key])
+    np.testing.assert_array_equal(flipped["id"], example["id"])
 
 
 def test_flip_twice_is_the_identity():
@@ -130,11 +131,12 @@ def test_flip_twice_is_the_identity():
     # quite perpendicular to (module docstring): it comes back within 1e-3 rad.
     np.testing.assert_allclose(twice["box_3d"][6], example["box_3d"][6], atol=1e-3)
     twice["box_3d"] = tf.concat([twice["box_3d"][:6], example["box_3d"][6:]], 0)
-    for key, value in example.items():
-        if value.dtype.is_floating:
-            np.testing.assert_allclose(twice[key], value, atol=1e-4, err_msg=key)
+    def close(got, want):
+        if want.dtype.is_floating:
+            np.testing.assert_allclose(got, want, atol=1e-4)
         else:
-            np.testing.assert_array_equal(twice[key], value, err_msg=key)
+            np.testing.assert_array_equal(got, want)
+    tf.nest.map_structure(close, twice, example)
 
 
 def test_flip_with_a_level_camera_mirrors_the_box_frame():

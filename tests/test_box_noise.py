@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
-from hum3dil_tf import camera, geometry, geometry_np
+from hum3dil_tf import camera, geometry_np
 from hum3dil_tf.config import ModelConfig
 from hum3dil_tf.data import box_noise, pipeline, schema
 from hum3dil_tf.data.box_noise import BoxNoise
@@ -38,7 +38,8 @@ def noisy_root(tmp_path_factory):
 def _one_batch(root, noise, batch_size=16):
     batches = list(pipeline.eval_dataset(root, "test", CONFIG, batch_size, box_noise=noise)
                    .as_numpy_iterator())
-    return {part: {key: np.concatenate([b[i][key] for b in batches]) for key in batches[0][i]}
+    return {part: tf.nest.map_structure(lambda *values: np.concatenate(values),
+                                        *[batch[i] for batch in batches])
             for i, part in enumerate(("x", "y", "metadata"))}
 
 
@@ -46,9 +47,7 @@ def test_a_zero_level_gives_exactly_the_records_inputs(noisy_root, tmp_path):
     root, _ = noisy_root
     plain, zero = _one_batch(root, None), _one_batch(root, BoxNoise(0.0, 0.0, 0.0))
     for part in plain:
-        assert sorted(plain[part]) == sorted(zero[part])
-        for key in plain[part]:
-            np.testing.assert_array_equal(plain[part][key], zero[part][key], err_msg=key)
+        tf.nest.map_structure(np.testing.assert_array_equal, plain[part], zero[part])
 
 
 def test_the_model_gets_the_stored_points_inside_the_perturbed_box(noisy_root):
@@ -65,7 +64,7 @@ def test_the_model_gets_the_stored_points_inside_the_perturbed_box(noisy_root):
         margin_m = box_noise.BOX_MARGIN_M + box_noise.POINT_SLACK_M
         expected = stored[geometry_np.inside_box(stored, perturbed, margin_m)]
         mask = x["points_mask"][row] > 0
-        given = geometry.box_to_vehicle(x["points_box"][row][mask], x["box_3d"][row]).numpy()
+        given = x["points_vehicle"][row][mask]
         assert metadata["num_points"][row] == len(expected) == mask.sum()
         np.testing.assert_allclose(np.sort(given, axis=0), np.sort(expected, axis=0),
                                    atol=1e-4)
@@ -73,11 +72,10 @@ def test_the_model_gets_the_stored_points_inside_the_perturbed_box(noisy_root):
     assert dropped > 0  # the perturbed boxes do leave stored points out
 
 
-def _projected_rect(box, calibration, image_metadata):
+def _projected_rect(box, camera_inputs):
     """The rectangle of box's 8 projected corners: x_min, y_min, x_max, y_max (px)."""
-    uv, _, valid = camera.project_points(
-        geometry_np.box_corners(np.asarray(box, np.float64)).astype(np.float32), calibration,
-        image_metadata)
+    uv, _, valid = camera.project_into_image(
+        geometry_np.box_corners(np.asarray(box, np.float64)).astype(np.float32), camera_inputs)
     assert np.all(valid)
     return np.concatenate([uv.numpy().min(0), uv.numpy().max(0)])
 
@@ -88,13 +86,12 @@ def test_the_crop_follows_the_perturbed_box_projection(noisy_root):
     x, metadata = noisy["x"], noisy["metadata"]
     for row, example_id in enumerate(metadata["id"].astype(str)):
         record = values[example_id]
-        calibration = {key: x[key][row] for key in camera.CALIBRATION_KEYS}
-        image_metadata = {key: x[key][row] for key in camera.IMAGE_METADATA_KEYS}
-        before, after = (_projected_rect(box, calibration, image_metadata)
+        camera_inputs = {key: value[row] for key, value in x["camera"].items()}
+        before, after = (_projected_rect(box, camera_inputs)
                          for box in (record["box/3d"], x["box_3d"][row]))
         crop = np.asarray(record["image/crop_box"], np.float64)
         # The crop is to the perturbed box's rectangle what the stored one is to the label's,
-        image_size = np.array([calibration["width"], calibration["height"]])
+        image_size = np.array([camera_inputs["width"], camera_inputs["height"]])
         scale = np.tile((after[2:] - after[:2]) / (before[2:] - before[:2]), 2)
         expected = after[[0, 1, 0, 1]] + (crop - before[[0, 1, 0, 1]]) * scale
         expected = np.clip(expected, np.tile(np.minimum(crop[:2], 0), 2),

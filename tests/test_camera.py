@@ -460,22 +460,21 @@ def test_camera_projection_layer():
     layer = CameraProjection()
     calibration, metadata = _calibration(), _recentred_float32(_moving_metadata())
     points = _points_in_front(n=5)[None]
-    batch_cal = {key: value[None] for key, value in calibration.items()}
-    batch_meta = {key: value[None] for key, value in metadata.items()}
-    expected = _project(points, batch_cal, batch_meta)
-    for got, want in zip(layer(points, batch_cal, batch_meta), expected):
+    batch_camera = {key: value[None] for key, value in {**calibration, **metadata}.items()}
+    expected = _project(points, {key: batch_camera[key] for key in camera.CALIBRATION_KEYS},
+                        {key: batch_camera[key] for key in camera.IMAGE_METADATA_KEYS})
+    for got, want in zip(layer(points, batch_camera), expected):
         np.testing.assert_array_equal(got.numpy(), want)
     # No autocast: float64 points project in float64.
-    assert layer(points.astype(np.float64), batch_cal, None)[0].dtype == tf.float64
+    assert layer(points.astype(np.float64), batch_camera)[0].dtype == tf.float64
     assert not layer.weights
     restored = keras.saving.deserialize_keras_object(keras.saving.serialize_keras_object(layer))
     assert isinstance(restored, CameraProjection)
     assert restored.get_config() == layer.get_config()
     # Symbolic use in a functional model.
     inputs = {key: keras.Input(value.shape[1:], dtype=str(value.dtype), name=key)
-              for key, value in {"points": points, **batch_cal, **batch_meta}.items()}
-    cal_in = {key: inputs[key] for key in camera.CALIBRATION_KEYS}
-    meta_in = {key: inputs[key] for key in camera.IMAGE_METADATA_KEYS}
-    model = keras.Model(inputs, CameraProjection()(inputs["points"], cal_in, meta_in))
-    outputs = model({"points": points, **batch_cal, **batch_meta})
+              for key, value in {"points": points, **batch_camera}.items()}
+    camera_in = {key: inputs[key] for key in camera.CAMERA_KEYS}
+    model = keras.Model(inputs, CameraProjection()(inputs["points"], camera_in))
+    outputs = model({"points": points, **batch_camera})
     np.testing.assert_allclose(outputs[0].numpy(), expected[0], atol=1e-4)

@@ -76,7 +76,10 @@ def test_implausible_examples_are_left_out_of_evaluation_and_training(implausibl
     dataset = pipeline.train_dataset(root, "train", CONFIG, 4, frac_3d=0.5, seed=0)
     for _, (x, y) in zip(range(3), dataset.as_numpy_iterator()):
         assert np.abs(y["keypoints_2d"]).max() < 1e4
-        assert np.abs(y["keypoints_3d_box"]).max() < 10 and np.abs(x["points_box"]).max() < 10
+        centre = x["box_3d"][:, None, :3]
+        joints = (y["keypoints_3d"] - centre)[y["keypoints_3d_visibility"] > 0]
+        points = (x["points_vehicle"] - centre)[x["points_mask"] > 0]
+        assert np.abs(joints).max() < 10 and np.abs(points).max() < 10  # m from the box
         assert x["box_3d"][:, 3:6].min() > 0
     assert np.abs(statistics.mean_pose_box_m(str(root), "train")).max() < 1.0  # m
 

@@ -19,7 +19,7 @@ import pytest
 import tensorflow as tf
 
 from conftest import smallest_model_config
-from hum3dil_tf import crop, export, geometry
+from hum3dil_tf import camera, crop, export
 from hum3dil_tf.model import build_model
 from hum3dil_tf.serve.rows import stack_rows
 from hum3dil_tf.data.points import select_points
@@ -133,13 +133,13 @@ def test_preprocess_matches_the_input_pipeline():
         np.testing.assert_allclose(inputs["image"][i], crop.resize_crop(batch["image"][i], 16, 8),
                                    atol=1e-6)
     rows = np.floor(np.arange(TINY.max_points) * MANY / TINY.max_points).astype(int)
-    points_box = geometry.vehicle_to_box(batch["points_vehicle"][:, rows], batch["box_3d"])
-    np.testing.assert_allclose(inputs["points_box"], points_box, atol=1e-5)
+    np.testing.assert_array_equal(inputs["points_vehicle"], batch["points_vehicle"][:, rows])
     np.testing.assert_array_equal(inputs["points_mask"], 1.0)
+    assert sorted(inputs["camera"]) == sorted(camera.CAMERA_KEYS)
     for name, value in _recentred(batch).items():
         if name in ("pose", "frame_pose", "pose_timestamp", "shutter", "camera_trigger_time",
                     "camera_readout_done_time"):
-            np.testing.assert_allclose(inputs[name], value, atol=1e-6)
+            np.testing.assert_allclose(inputs["camera"][name], value, atol=1e-6)
 
 
 def test_raw_and_recentred_poses_give_the_same_answer(signature):
@@ -173,11 +173,12 @@ def test_serving_cost_follows_the_points_with_outputs_of_the_padded_computation(
     batch = _batch(2, MANY)
     batch["num_points"] = np.array(counts, np.int32)
     inputs = preprocess(batch, model.config)
-    assert inputs["points_box"].shape[1] == max(1, min(max(counts), TINY.max_points))
-    padding = TINY.max_points - inputs["points_box"].shape[1]
+    assert inputs["points_vehicle"].shape[1] == max(1, min(max(counts), TINY.max_points))
+    padding = TINY.max_points - inputs["points_vehicle"].shape[1]
     padded = dict(inputs, **{name: tf.pad(inputs[name], [[0, 0], [0, padding]] + extra)
-                             for name, extra in (("points_box", [[0, 0]]), ("points_mask", []))})
-    assert padded["points_box"].shape[1] == TINY.max_points
+                             for name, extra in (("points_vehicle", [[0, 0]]),
+                                                 ("points_mask", []))})
+    assert padded["points_vehicle"].shape[1] == TINY.max_points
     outputs, outputs_padded = (model(x, training=False) for x in (inputs, padded))
     _assert_outputs_close(outputs, outputs_padded)
 

@@ -12,7 +12,7 @@ import tensorflow as tf
 
 from conftest import tiny_model_config
 from hum3dil_tf import summary
-from hum3dil_tf.camera import image_to_crop_px, project_points
+from hum3dil_tf.camera import CAMERA_KEYS, image_to_crop_px, project_into_image
 from hum3dil_tf.config import ModelConfig, TrainConfig, get_preset
 from hum3dil_tf.geometry import box_to_vehicle
 from hum3dil_tf.model import HUM3DIL, build_model, dummy_inputs
@@ -47,12 +47,13 @@ def _front_camera(batch_size):
         "frame_pose": frame_pose}
     return {key: tf.constant(np.broadcast_to(value, (batch_size, *np.shape(value))),
                              tf.int32 if key == "rolling_shutter_direction" else tf.float32)
-            for key, value in values.items()}
+            for key, value in values.items()}  # the camera group (camera.CAMERA_KEYS)
 
 
 def pedestrian_batch(config, num_points, batch_size=2, seed=0):
     """(inputs, labels): pedestrians about 10 m in front of the FRONT camera, num_points real
-    points each (padded to config.max_points), random images, labels from random joints."""
+    points each (padded to config.max_points with zeros), random images, labels from random
+    joints (vehicle frame)."""
     rng = np.random.default_rng(seed)
     camera = _front_camera(batch_size)
     box_3d = np.zeros([batch_size, 7])
@@ -67,23 +68,21 @@ def pedestrian_batch(config, num_points, batch_size=2, seed=0):
     mask = np.zeros([batch_size, config.max_points])
     mask[:, :num_points] = 1
     corners = np.stack(np.meshgrid(*[[-0.5, 0.5]] * 3), -1).reshape(8, 3) * BOX_SIZE_M
-    calibration = {k: camera[k] for k in ("intrinsic", "extrinsic", "width", "height",
-                                          "rolling_shutter_direction")}
-    corners_px, _, _ = project_points(box_to_vehicle(
-        tf.constant(np.broadcast_to(corners, [batch_size, 8, 3]), tf.float32), box_3d),
-        calibration)
+    corners_px, _, _ = project_into_image(box_to_vehicle(
+        tf.constant(np.broadcast_to(corners, [batch_size, 8, 3]), tf.float32), box_3d), camera)
     crop_box = tf.concat([tf.reduce_min(corners_px, 1) - 10, tf.reduce_max(corners_px, 1) + 10],
                          axis=-1)
-    inputs = dict(camera, crop_box=crop_box, box_3d=box_3d,
-                  points_box=tf.constant(points, tf.float32),
+    points_vehicle = box_to_vehicle(tf.constant(points, tf.float32), box_3d)
+    inputs = dict(camera=camera, crop_box=crop_box, box_3d=box_3d,
+                  points_vehicle=tf.where(mask[..., None] > 0, points_vehicle, 0.0),
                   points_mask=tf.constant(mask, tf.float32),
                   image=tf.constant(rng.uniform(size=[batch_size, config.crop_height_px,
                                                      config.crop_width_px, 3]), tf.float32))
     joints_box = tf.constant(rng.uniform(-0.5, 0.5, [batch_size, 14, 3]) * BOX_SIZE_M,
                              tf.float32)
-    metadata = {k: v for k, v in camera.items() if k not in calibration}
-    joints_px, _, _ = project_points(box_to_vehicle(joints_box, box_3d), calibration, metadata)
-    labels = {"keypoints_3d_box": joints_box, "keypoints_2d": joints_px,
+    joints_vehicle = box_to_vehicle(joints_box, box_3d)
+    joints_px, _, _ = project_into_image(joints_vehicle, camera)
+    labels = {"keypoints_3d": joints_vehicle, "keypoints_2d": joints_px,
               "keypoints_3d_visibility": tf.fill([batch_size, 14], 2),
               "keypoints_2d_visibility": tf.fill([batch_size, 14], 2)}
     return inputs, labels
@@ -92,10 +91,7 @@ def pedestrian_batch(config, num_points, batch_size=2, seed=0):
 def test_pedestrian_points_project_into_the_crop():
     inputs, _ = pedestrian_batch(TINY, 40)
     model = HUM3DIL(TINY)
-    vehicle = box_to_vehicle(inputs["points_box"], inputs["box_3d"])
-    calibration = {k: inputs[k] for k in ("intrinsic", "extrinsic", "width", "height",
-                                          "rolling_shutter_direction")}
-    uv_px, _, valid = model.camera_projection(vehicle, calibration)
+    uv_px, _, valid = model.camera_projection(inputs["points_vehicle"], inputs["camera"])
     crop_px = image_to_crop_px(uv_px, inputs["crop_box"], TINY.crop_width_px,
                                TINY.crop_height_px).numpy()[:, :40]
     assert np.all(valid.numpy()[:, :40])
@@ -129,6 +125,9 @@ def test_bad_configs_and_inputs_raise_clear_errors():
     inputs = dummy_inputs(TINY, 1)
     with pytest.raises(ValueError, match="missing keys.*box_3d"):
         model({k: v for k, v in inputs.items() if k != "box_3d"})
+    no_pose = {k: v for k, v in inputs["camera"].items() if k != "pose"}
+    with pytest.raises(ValueError, match=r"inputs\['camera'\]: missing keys \['pose'\]"):
+        model(dict(inputs, camera=no_pose))
     with pytest.raises(ValueError, match=r"image: expected shape \[B, 32, 16, 3\]"):
         model(dict(inputs, image=tf.zeros([1, 16, 16, 3])))
     with pytest.raises(tf.errors.InvalidArgumentError, match="crop_box"):
@@ -227,11 +226,16 @@ def test_padding_does_not_change_the_joints():
     model_1024.set_weights(model_512.get_weights())
     inputs_512, _ = pedestrian_batch(config_512, 300)
     inputs_1024, _ = pedestrian_batch(config_1024, 300)
-    np.testing.assert_array_equal(inputs_512["points_box"].numpy(),
-                                  inputs_1024["points_box"].numpy()[:, :512])
+    np.testing.assert_array_equal(inputs_512["points_vehicle"].numpy(),
+                                  inputs_1024["points_vehicle"].numpy()[:, :512])
     joints_512 = model_512(inputs_512)["keypoints_3d_box"].numpy()
     joints_1024 = model_1024(inputs_1024)["keypoints_3d_box"].numpy()
     np.testing.assert_allclose(joints_1024, joints_512, atol=1e-5)
+    # Nor what the padding rows hold: the model zeroes them in the box frame.
+    mask = inputs_512["points_mask"][..., None] > 0
+    elsewhere = dict(inputs_512, points_vehicle=tf.where(
+        mask, inputs_512["points_vehicle"], tf.constant([11.0, 0.5, 1.0])))
+    np.testing.assert_array_equal(model_512(elsewhere)["keypoints_3d_box"].numpy(), joints_512)
 
 
 def test_every_trainable_weight_gets_a_gradient():
@@ -266,8 +270,8 @@ def test_training_lowers_the_loss_and_test_step_reports_mpjpe():
     task.reset_metrics()
     results = task.test_step((inputs, labels))
     outputs = task.network(inputs)
-    errors_m = np.linalg.norm(outputs["keypoints_3d_box"].numpy()
-                              - labels["keypoints_3d_box"].numpy(), axis=-1)
+    errors_m = np.linalg.norm(outputs["keypoints_3d"].numpy()
+                              - labels["keypoints_3d"].numpy(), axis=-1)
     np.testing.assert_allclose(results["mpjpe_3d_cm"].numpy(), 100 * errors_m.mean(), rtol=1e-4)
     np.testing.assert_allclose(results["loss_3d"].numpy(), errors_m.mean(), rtol=1e-4)
 
@@ -303,14 +307,29 @@ def _stored(stored, prefix):
             if key.startswith(prefix)}
 
 
+def _current_inputs(stored):
+    """The stored batch, written in the inputs and labels of its version (points and 3D
+    joints in the box frame, the camera keys beside the others), in those of this one."""
+    x, y = _stored(stored, "x/"), _stored(stored, "y/")
+    mask = x["points_mask"][..., None] > 0
+    points_vehicle = tf.where(mask, box_to_vehicle(x.pop("points_box"), x["box_3d"]), 0.0)
+    x = dict({key: x[key] for key in ("image", "crop_box", "box_3d", "points_mask")},
+             points_vehicle=points_vehicle, camera={key: x[key] for key in CAMERA_KEYS})
+    y["keypoints_3d"] = box_to_vehicle(y.pop("keypoints_3d_box"), x["box_3d"])
+    return x, y
+
+
 def test_a_checkpoint_written_before_the_task_loads_as_its_network_with_its_outputs():
     stored = np.load(BEFORE_TASK + ".npz")
     network = load_model(BEFORE_TASK + ".keras")
     assert type(network) is HUM3DIL and network.config == tiny_model_config()
-    x = _stored(stored, "x/")
-    outputs = network(x)
-    for key in outputs:
-        np.testing.assert_array_equal(outputs[key].numpy(), stored[f"out/{key}"])
+    outputs = network(_current_inputs(stored)[0])
+    # The points reach the model in the vehicle frame now: the same outputs but for float32
+    # rounding of the frame change (about 1 um at 10 m).
+    for key, atol in (("keypoints_3d_box", 1e-5), ("keypoints_3d", 1e-5),
+                      ("keypoints_2d", 1e-3)):
+        np.testing.assert_allclose(outputs[key].numpy(), stored[f"out/{key}"], rtol=0, atol=atol)
+    np.testing.assert_array_equal(outputs["keypoints_2d_valid"], stored["out/keypoints_2d_valid"])
 
 
 def test_a_checkpoint_written_before_the_task_resumes_with_its_lambda_and_optimizer():
@@ -322,8 +341,7 @@ def test_a_checkpoint_written_before_the_task_resumes_with_its_lambda_and_optimi
     fresh.compile(optimizer=keras.optimizers.Adam(1e-3))
     assert len(task.optimizer.variables) == len(fresh.optimizer.variables) > 2
     assert any(np.abs(np.asarray(v)).max() > 0 for v in task.optimizer.variables[2:])  # moments
-    x = _stored(stored, "x/")
-    y = _stored(stored, "y/")
+    x, y = _current_inputs(stored)
     logs = task.train_on_batch(x, y, return_dict=True)
     assert int(task.optimizer.iterations.numpy()) == 3 and np.isfinite(logs["loss"])
 

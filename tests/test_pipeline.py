@@ -150,29 +150,25 @@ def test_training_batches_follow_the_contract(mixed_root):
     root, _ = mixed_root
     x, y = first_batches(pipeline.train_dataset(root, "train", CONFIG, 4, seed=0), 1)[0]
     float_shapes = {
-        "image": (4, 16, 8, 3), "crop_box": (4, 4), "points_box": (4, 16, 3),
-        "points_mask": (4, 16), "box_3d": (4, 7), "intrinsic": (4, 9), "extrinsic": (4, 4, 4),
-        "width": (4,), "height": (4,), "pose": (4, 4, 4), "velocity": (4, 6),
-        "pose_timestamp": (4,), "shutter": (4,), "camera_trigger_time": (4,),
-        "camera_readout_done_time": (4,), "frame_pose": (4, 4, 4)}
-    assert set(x) == set(float_shapes) | {"rolling_shutter_direction"}
-    for key, shape in float_shapes.items():
-        assert x[key].dtype == np.float32 and x[key].shape == shape, key
-    assert x["rolling_shutter_direction"].dtype == np.int32
-    assert x["rolling_shutter_direction"].shape == (4,)
+        "image": (4, 16, 8, 3), "crop_box": (4, 4), "points_vehicle": (4, 16, 3),
+        "points_mask": (4, 16), "box_3d": (4, 7)}
+    camera_float_shapes = {
+        "intrinsic": (4, 9), "extrinsic": (4, 4, 4), "width": (4,), "height": (4,),
+        "pose": (4, 4, 4), "velocity": (4, 6), "pose_timestamp": (4,), "shutter": (4,),
+        "camera_trigger_time": (4,), "camera_readout_done_time": (4,), "frame_pose": (4, 4, 4)}
+    assert set(x) == set(float_shapes) | {"camera"}
+    assert set(x["camera"]) == set(camera_float_shapes) | {"rolling_shutter_direction"}
+    for values, shapes in ((x, float_shapes), (x["camera"], camera_float_shapes)):
+        for key, shape in shapes.items():
+            assert values[key].dtype == np.float32 and values[key].shape == shape, key
+    assert x["camera"]["rolling_shutter_direction"].dtype == np.int32
+    assert x["camera"]["rolling_shutter_direction"].shape == (4,)
     assert 0.0 <= x["image"].min() and x["image"].max() <= 1.0
     assert {key: (v.dtype, v.shape) for key, v in y.items()} == {
-        "keypoints_3d_box": (np.float32, (4, 14, 3)),
+        "keypoints_3d": (np.float32, (4, 14, 3)),
         "keypoints_3d_visibility": (np.int32, (4, 14)),
         "keypoints_2d": (np.float32, (4, 14, 2)),
         "keypoints_2d_visibility": (np.int32, (4, 14))}
-
-
-def to_box(points, box_3d):
-    """NumPy reference: R(heading)^T (p - centre)."""
-    c, s = math.cos(box_3d[6]), math.sin(box_3d[6])
-    rotation = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-    return (np.asarray(points) - box_3d[:3]) @ rotation
 
 
 def test_evaluation_examples_match_their_records(mixed_root):
@@ -192,15 +188,15 @@ def test_evaluation_examples_match_their_records(mixed_root):
         assert metadata["class"][i] == b"pedestrian"  # make_values gives no class: the default
         np.testing.assert_allclose(metadata["box_2d"][i], values["box/2d"], rtol=1e-6)
         np.testing.assert_array_equal(x["points_mask"][i], [1] * count + [0] * (64 - count))
-        np.testing.assert_array_equal(x["points_box"][i, count:], 0.0)
-        expected = to_box(values["lidar/points"], box_3d)
-        got = x["points_box"][i, :count]
-        np.testing.assert_allclose(got[np.lexsort(got.T)], expected[np.lexsort(expected.T)],
-                                   atol=1e-4)
+        np.testing.assert_array_equal(x["points_vehicle"][i, count:], 0.0)
+        # Points and joints stay in the vehicle frame, as the record has them.
+        expected = np.asarray(values["lidar/points"], np.float32)
+        got = x["points_vehicle"][i, :count]
+        np.testing.assert_array_equal(got[np.lexsort(got.T)], expected[np.lexsort(expected.T)])
         labelled = values["keypoints/3d_visibility"] > 0
-        np.testing.assert_allclose(y["keypoints_3d_box"][i][labelled],
-                                   to_box(values["keypoints/3d"], box_3d)[labelled], atol=1e-4)
-        np.testing.assert_array_equal(y["keypoints_3d_box"][i][~labelled], 0.0)
+        np.testing.assert_array_equal(y["keypoints_3d"][i][labelled],
+                                      np.asarray(values["keypoints/3d"], np.float32)[labelled])
+        np.testing.assert_array_equal(y["keypoints_3d"][i][~labelled], 0.0)
         np.testing.assert_array_equal(y["keypoints_3d_visibility"][i],
                                       values["keypoints/3d_visibility"])
         np.testing.assert_allclose(y["keypoints_2d"][i], values["keypoints/2d"], rtol=1e-6)
@@ -211,16 +207,17 @@ def test_evaluation_examples_match_their_records(mixed_root):
         np.testing.assert_array_equal(metadata["keypoints_2d_visibility_clean"][i],
                                       values["keypoints/2d_visibility"])
         np.testing.assert_allclose(metadata["box_3d_clean"][i], box_3d, rtol=1e-6)
-        np.testing.assert_allclose(x["extrinsic"][i], values["camera/extrinsic"], atol=1e-6)
+        camera_i = {key: value[i] for key, value in x["camera"].items()}
+        np.testing.assert_allclose(camera_i["extrinsic"], values["camera/extrinsic"], atol=1e-6)
         np.testing.assert_allclose(x["box_3d"][i], box_3d, rtol=1e-6)
         np.testing.assert_array_equal(metadata["box_3d"][i], x["box_3d"][i])
         timing = np.asarray(values["camera/timing"])
         np.testing.assert_allclose(
-            [x[k][i] for k in ("pose_timestamp", "shutter", "camera_trigger_time",
-                               "camera_readout_done_time")],
+            [camera_i[k] for k in ("pose_timestamp", "shutter", "camera_trigger_time",
+                                   "camera_readout_done_time")],
             [0.0, timing[1], timing[2] - timing[0], timing[3] - timing[0]], atol=1e-6)
-        assert x["width"][i] == values["camera/width"]
-        assert x["rolling_shutter_direction"][i] == values["camera/rolling_shutter_direction"]
+        assert camera_i["width"] == values["camera/width"]
+        assert camera_i["rolling_shutter_direction"] == values["camera/rolling_shutter_direction"]
 
 
 def test_evaluation_order_is_stable_and_complete(mixed_root):
@@ -240,7 +237,7 @@ def test_evaluation_order_is_stable_and_complete(mixed_root):
     assert ids[:2] == [shards[0][0]["id"].encode(), shards[1][0]["id"].encode()]
     assert [len(metadata["id"]) for _, _, metadata in batches] == [3, 3, 1]
     for (x, _, _), (x_again, _, _) in zip(batches, again):
-        np.testing.assert_array_equal(x["points_box"], x_again["points_box"])
+        np.testing.assert_array_equal(x["points_vehicle"], x_again["points_vehicle"])
 
 
 # ---------------------------------------------------------------------------------------
@@ -278,9 +275,9 @@ def bucketed_and_padded(root, config, batch_size, frac_3d, seed):
 
 
 def padded_to(x, max_points):
-    """x with points_box and points_mask zero-padded to max_points rows."""
+    """x with points_vehicle and points_mask zero-padded to max_points rows."""
     extra = max_points - x["points_mask"].shape[1]
-    return dict(x, points_box=np.pad(x["points_box"], [(0, 0), (0, extra), (0, 0)]),
+    return dict(x, points_vehicle=np.pad(x["points_vehicle"], [(0, 0), (0, extra), (0, 0)]),
                 points_mask=np.pad(x["points_mask"], [(0, 0), (0, extra)]))
 
 
@@ -298,7 +295,7 @@ def test_bucketed_batches_hold_the_exact_3d_share_at_bucket_sizes(mixed_root, fr
     root, _ = mixed_root
     dataset = pipeline.train_dataset(root, "train", CONFIG, 8, frac_3d=frac_3d,
                                      point_buckets=BUCKETS, seed=1)
-    assert dataset.element_spec[0]["points_box"].shape.as_list() == [8, None, 3]
+    assert dataset.element_spec[0]["points_vehicle"].shape.as_list() == [8, None, 3]
     expected = round(frac_3d * 8)
     sizes = batching.point_bucket_sizes(CONFIG.max_points, BUCKETS)
     seen_sizes = set()
@@ -308,7 +305,7 @@ def test_bucketed_batches_hold_the_exact_3d_share_at_bucket_sizes(mixed_root, fr
         if 0 < expected < 8:
             np.testing.assert_array_equal(np.flatnonzero(labelled),
                                           np.arange(expected) * 8 // expected)
-        size = x["points_box"].shape[1]
+        size = x["points_vehicle"].shape[1]
         assert x["points_mask"].shape == (8, size)
         # The smallest bucket that holds the batch's largest example.
         largest = x["points_mask"].sum(axis=1).max()
@@ -327,8 +324,8 @@ def test_bucketed_batches_hold_the_padded_batches_examples_and_points(mixed_root
         for x, y in batches:
             x = padded_to(x, CONFIG.max_points)
             for i in range(len(x["points_mask"])):
-                rows.append(b"".join(np.ascontiguousarray(values[key][i]).tobytes()
-                                     for values in (x, y) for key in sorted(values)))
+                rows.append(b"".join(np.ascontiguousarray(value[i]).tobytes()
+                                     for value in tf.nest.flatten((x, y))))
         return sorted(rows)
 
     assert examples(bucketed) == examples(padded)
@@ -363,7 +360,7 @@ def test_a_model_gives_the_same_loss_on_a_bucketed_batch(fewest_points_batch, ba
     model = build_model(config)
     loss = HUM3DILTask(model).training_loss
     outputs = [model(inputs, training=True) for inputs in (x, padded_to(x, config.max_points))]
-    for key in ("keypoints_3d_box", "keypoints_2d"):
+    for key in ("keypoints_3d_box", "keypoints_3d", "keypoints_2d"):
         np.testing.assert_allclose(outputs[0][key], outputs[1][key], rtol=1e-5, atol=1e-5)
     terms = [loss.terms(y, output) for output in outputs]
     for key in terms[0]:
@@ -395,11 +392,8 @@ def test_same_seed_gives_the_same_batches(mixed_root):
 
     a, b, c = batches(3), batches(3), batches(4)
     for (xa, ya), (xb, yb) in zip(a, b):
-        for key in xa:
-            np.testing.assert_array_equal(xa[key], xb[key])
-        for key in ya:
-            np.testing.assert_array_equal(ya[key], yb[key])
-    assert any(not np.array_equal(xa["points_box"], xc["points_box"])
+        tf.nest.map_structure(np.testing.assert_array_equal, (xa, ya), (xb, yb))
+    assert any(not np.array_equal(xa["points_vehicle"], xc["points_vehicle"])
                for (xa, _), (xc, _) in zip(a, c))
 
 
@@ -407,10 +401,10 @@ def test_same_seed_gives_the_same_batches(mixed_root):
 # the example cache
 
 def by_box(batches):
-    """{box_3d rounded: (image, points_box) of each draw} over (x, y) batches."""
+    """{box_3d rounded: (image, points_vehicle) of each draw} over (x, y) batches."""
     draws = {}
     for x, _ in batches:
-        for box, image, points in zip(x["box_3d"], x["image"], x["points_box"]):
+        for box, image, points in zip(x["box_3d"], x["image"], x["points_vehicle"]):
             draws.setdefault(tuple(box.round(4)), []).append((image, points))
     return draws
 
@@ -457,14 +451,11 @@ def test_cached_batches_repeat_with_the_seed_and_keep_buckets(mixed_root):
     cache = batching.ExampleCache()
     a, b, c = batches(3, cache), batches(3, batching.ExampleCache()), batches(4, cache)
     for (xa, ya), (xb, yb) in zip(a, b):
-        for key in xa:
-            np.testing.assert_array_equal(xa[key], xb[key])
-        for key in ya:
-            np.testing.assert_array_equal(ya[key], yb[key])
+        tf.nest.map_structure(np.testing.assert_array_equal, (xa, ya), (xb, yb))
     assert any(not np.array_equal(xa["box_3d"], xc["box_3d"]) for (xa, _), (xc, _) in zip(a, c))
     for x, y in a + c:
         assert has_3d_labels(y).sum() == 1
-        assert x["points_box"].shape[1] in batching.point_bucket_sizes(16, BUCKETS)
+        assert x["points_vehicle"].shape[1] in batching.point_bucket_sizes(16, BUCKETS)
 
 
 def test_an_empty_cached_stream_raises(tmp_path):

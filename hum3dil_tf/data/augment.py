@@ -68,21 +68,22 @@ def _mirrored_box(mirror, box_3d):
 
 def flip_example(example):
     """The example mirrored left-right through its camera (module docstring)."""
-    extrinsic = tf.cast(example["extrinsic"], tf.float64)
+    camera = example["camera"]
+    extrinsic = tf.cast(camera["extrinsic"], tf.float64)
     mirror_camera = tf.linalg.diag(tf.constant([1.0, -1.0, 1.0, 1.0], tf.float64))
     mirror = extrinsic @ mirror_camera @ tf.linalg.inv(extrinsic)
     pose, velocity = _mirrored_motion(
-        mirror, extrinsic, tf.cast(example["frame_pose"], tf.float64),
-        tf.cast(example["pose"], tf.float64), tf.cast(example["velocity"], tf.float64))
+        mirror, extrinsic, tf.cast(camera["frame_pose"], tf.float64),
+        tf.cast(camera["pose"], tf.float64), tf.cast(camera["velocity"], tf.float64))
     box_3d = _mirrored_box(mirror, tf.cast(example["box_3d"], tf.float64))
 
-    width = example["width"]
+    width = camera["width"]
     x_min, y_min, x_max, y_max = tf.unstack(example["crop_box"])
-    intrinsic = example["intrinsic"]
+    intrinsic = camera["intrinsic"]
     flipped_intrinsic = tf.tensor_scatter_nd_update(
         intrinsic, [[2], [7]], tf.stack([width - intrinsic[2], -intrinsic[7]]))
     keypoints_2d = tf.gather(example["keypoints_2d"], FLIP_INDEX)
-    direction = example["rolling_shutter_direction"]
+    direction = camera["rolling_shutter_direction"]
     swapped = tf.where(direction == LEFT_TO_RIGHT, RIGHT_TO_LEFT,
                        tf.where(direction == RIGHT_TO_LEFT, LEFT_TO_RIGHT, direction))
 
@@ -93,10 +94,10 @@ def flip_example(example):
         box_2d=_flipped_box_2d(example["box_2d"], width),
         points=_transform_points(mirror, example["points"]),
         box_3d=tf.cast(box_3d, example["box_3d"].dtype),
-        intrinsic=flipped_intrinsic,
-        rolling_shutter_direction=tf.cast(swapped, direction.dtype),
-        pose=tf.cast(pose, example["pose"].dtype),
-        velocity=tf.cast(velocity, example["velocity"].dtype),
+        camera=dict(camera, intrinsic=flipped_intrinsic,
+                    rolling_shutter_direction=tf.cast(swapped, direction.dtype),
+                    pose=tf.cast(pose, camera["pose"].dtype),
+                    velocity=tf.cast(velocity, camera["velocity"].dtype)),
         keypoints_3d=_transform_points(mirror, tf.gather(example["keypoints_3d"], FLIP_INDEX)),
         keypoints_3d_visibility=tf.gather(example["keypoints_3d_visibility"], FLIP_INDEX),
         keypoints_2d=tf.stack([width - keypoints_2d[:, 0], keypoints_2d[:, 1]], axis=-1),

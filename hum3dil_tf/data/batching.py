@@ -100,7 +100,7 @@ def _pad_to_bucket(x, y, bucket_sizes):
     largest = tf.cast(tf.reduce_max(tf.reduce_sum(x["points_mask"], axis=-1)), tf.int32)
     sizes = tf.constant(bucket_sizes, tf.int32)
     size = sizes[tf.searchsorted(sizes, largest[None])[0]]
-    return dict(x, points_box=x["points_box"][:, :size],
+    return dict(x, points_vehicle=x["points_vehicle"][:, :size],
                 points_mask=x["points_mask"][:, :size]), y
 
 

@@ -127,9 +127,7 @@ def _projected_rect(box_3d, example):
     of them project."""
     corners = geometry.box_to_vehicle(
         tf.constant(_CORNER_SIGNS, tf.float32) * box_3d[3:6] / 2, box_3d)
-    uv_px, _, valid = camera.project_points(
-        corners, {key: example[key] for key in camera.CALIBRATION_KEYS},
-        {key: example[key] for key in camera.IMAGE_METADATA_KEYS})
+    uv_px, _, valid = camera.project_into_image(corners, example["camera"])
     rect = tf.concat([tf.reduce_min(uv_px, 0), tf.reduce_max(uv_px, 0)], 0)
     return rect, tf.reduce_all(valid) & tf.reduce_all(rect[2:] > rect[:2])
 
@@ -147,7 +145,7 @@ def moved_crop(example, labelled_box_3d, box_3d):
     moved = (crop_box + tf.tile(rect_to[:2] - rect_from[:2], [2])
              + (crop_box - tf.tile(rect_from[:2], [2])) * (tf.tile(scale, [2]) - 1.0))
     # Clipped to the image as the writers clip, or to the stored crop where that reaches out.
-    image_size = tf.stack([example["width"], example["height"]])
+    image_size = tf.stack([example["camera"]["width"], example["camera"]["height"]])
     moved = tf.clip_by_value(moved, tf.tile(tf.minimum(crop_box[:2], 0.0), [2]),
                              tf.tile(tf.maximum(crop_box[2:], image_size), [2]))
     return tf.where(ok_from & ok_to, moved, crop_box)

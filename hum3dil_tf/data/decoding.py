@@ -6,10 +6,11 @@ Decoding parses a record (`schema.parse_example`), decodes the JPEG crop and res
 decodes as far as it goes, the rest filled in (tf.io.decode_jpeg's try_recover_truncated).
 Evaluation with box noise (`box_noise`) re-takes the points and the crop before the resize.
 `to_model_inputs` then chooses the points (`points.sample_points`: shuffled, trimmed or
-zero-padded to max_points) and moves them and the 3D joints into the box frame.
+zero-padded to max_points). Points and labels stay in the vehicle frame: the model moves the
+points into the box frame itself, and L3D is the same in either frame.
 
 Depth: nothing here builds the depth channel. The model renders it (its DepthMap layer) from
-the same `points_box` and calibration, so training, evaluation and the exported serving graph
+the same points and camera, so training, evaluation and the exported serving graph
 share one code path.
 """
 
@@ -17,22 +18,21 @@ import functools
 
 import tensorflow as tf
 
-from hum3dil_tf import crop, geometry
-from hum3dil_tf.camera import CALIBRATION_KEYS, IMAGE_METADATA_KEYS
+from hum3dil_tf import crop
 from hum3dil_tf.data import box_noise as box_noise_lib
 from hum3dil_tf.data import schema
 from hum3dil_tf.data.points import sample_points
 from hum3dil_tf.keypoints import NUM_JOINTS
 
-# Model inputs that an example carries unchanged; model_inputs adds points_box and points_mask.
-UNCHANGED_INPUT_KEYS = ("image", "crop_box", "box_3d", *CALIBRATION_KEYS, *IMAGE_METADATA_KEYS)
+# Model inputs that an example carries unchanged; model_inputs adds the chosen points.
+UNCHANGED_INPUT_KEYS = ("image", "crop_box", "box_3d", "camera")
 
 
 def decode_example(serialized, crop_height_px, crop_width_px):
     """One serialized record -> an example: a dict in the vehicle frame.
 
-    Keys: the calibration and image metadata of docs/CONTRACTS.md (schema.camera_inputs,
-    unbatched: extrinsic, pose, frame_pose [4, 4], times scalars, width and height float32,
+    Keys: `camera`, the camera group of docs/CONTRACTS.md (schema.camera_inputs, unbatched:
+    extrinsic, pose, frame_pose [4, 4], times scalars, width and height float32,
     rolling_shutter_direction int32), `image` [H, W, 3] in [0, 1], `crop_box` [4], `box_3d`
     [7], `box_2d` [4] (px), `points` [N, 3] (vehicle frame, m), `keypoints_3d` [14, 3]
     (vehicle frame, m), `keypoints_2d` [14, 2] (px), both visibilities int32 [14], `id`, and
@@ -56,7 +56,7 @@ def decode_stored_example(serialized):
         "points": features["lidar/points"],
         "box_3d": features["box/3d"],
         "box_2d": features["box/2d"],
-        **schema.camera_inputs(features),
+        "camera": schema.camera_inputs(features),
         "keypoints_3d": tf.reshape(features["keypoints/3d"], [NUM_JOINTS, 3]),
         "keypoints_3d_visibility": tf.cast(features["keypoints/3d_visibility"], tf.int32),
         "keypoints_2d": tf.reshape(features["keypoints/2d"], [NUM_JOINTS, 2]),
@@ -77,12 +77,11 @@ def resized(example, crop_height_px, crop_width_px):
 
 def model_inputs(example, points_vehicle, points_mask):
     """The model's input dict x (docs/CONTRACTS.md) of an example and its chosen points,
-    batched or not: the UNCHANGED_INPUT_KEYS of example (its `box_3d` [..., 7]), and
-    `points_box` [..., T, 3], points_vehicle [..., T, 3] (vehicle frame, m) in the box frame
-    with the rows that points_mask [..., T] (1 real, 0 padding) marks as padding set to +0."""
-    points_box = geometry.vehicle_to_box(points_vehicle, example["box_3d"])
+    batched or not: the UNCHANGED_INPUT_KEYS of example, and `points_vehicle` [..., T, 3]
+    (vehicle frame, m) with the rows that points_mask [..., T] (1 real, 0 padding) marks as
+    padding set to +0, and `points_mask`."""
     x = {key: example[key] for key in UNCHANGED_INPUT_KEYS}
-    x.update(points_box=tf.where(points_mask[..., None] > 0, points_box, 0.0),
+    x.update(points_vehicle=tf.where(points_mask[..., None] > 0, points_vehicle, 0.0),
              points_mask=points_mask)
     return x
 
@@ -95,8 +94,8 @@ def to_model_inputs(example, max_points, seed=None):
     `keypoints_2d_clean` [14, 2] (px), `keypoints_2d_visibility_clean` [14]).
 
     The points are shuffled and trimmed or zero-padded to max_points (sample_points with
-    `seed`), then go to the box frame (model_inputs), as do the 3D joints; unlabelled joints
-    (visibility 0) are zeros.
+    `seed`); points and joints stay in the vehicle frame; unlabelled joints (visibility 0)
+    are zeros.
     """
     box_3d = example["box_3d"]
     points_vehicle, points_mask = sample_points(example["points"], max_points, seed)
@@ -112,8 +111,7 @@ def to_model_inputs(example, max_points, seed=None):
                 "keypoints_2d_clean": example["keypoints_2d_clean"] * clean_2d,
                 "keypoints_2d_visibility_clean": example["keypoints_2d_visibility_clean"]}
     y = {
-        "keypoints_3d_box": geometry.vehicle_to_box(example["keypoints_3d"], box_3d)
-        * labelled_3d,
+        "keypoints_3d": example["keypoints_3d"] * labelled_3d,
         "keypoints_3d_visibility": example["keypoints_3d_visibility"],
         "keypoints_2d": example["keypoints_2d"] * labelled_2d,
         "keypoints_2d_visibility": example["keypoints_2d_visibility"],

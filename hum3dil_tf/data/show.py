@@ -42,12 +42,9 @@ def load_examples(root, split, count):
     return [{k: v.numpy() for k, v in schema.parse_example(r).items()} for r in records]
 
 
-def calibration_and_metadata(example):
-    """The calibration and image_metadata dicts of project_points (NumPy) for a parsed
-    example."""
-    inputs = {key: value.numpy() for key, value in schema.camera_inputs(example).items()}
-    return ({key: inputs[key] for key in camera.CALIBRATION_KEYS},
-            {key: inputs[key] for key in camera.IMAGE_METADATA_KEYS})
+def camera_of(example):
+    """The camera group (camera.CAMERA_KEYS, NumPy) of a parsed example."""
+    return {key: value.numpy() for key, value in schema.camera_inputs(example).items()}
 
 
 def _to_crop(uv_px, crop_box, image_size):
@@ -66,7 +63,7 @@ def _draw_skeleton_2d(axes, uv, visibility):
             axes.scatter(*uv_j, s=14, facecolors=face, edgecolors=colour, linewidths=1.0)
 
 
-def _draw_3d(axes, example, calibration):
+def _draw_3d(axes, example, camera_inputs):
     box = example["box/3d"]
     points = geometry_np.vehicle_to_box(example["lidar/points"], box)
     axes.scatter(points[:, 0], points[:, 1], points[:, 2], s=1, c=points[:, 2], cmap="viridis")
@@ -80,7 +77,7 @@ def _draw_3d(axes, example, calibration):
         colours = _joint_colours(keypoints.LASER_NAMES)
         labelled = visibility > 0
         axes.scatter(*joints[labelled].T, s=8, c=np.array(colours)[labelled])
-    camera_box = geometry_np.vehicle_to_box(calibration["extrinsic"][None, :3, 3], box)[0]
+    camera_box = geometry_np.vehicle_to_box(camera_inputs["extrinsic"][None, :3, 3], box)[0]
     axes.view_init(elev=10, azim=np.degrees(np.arctan2(camera_box[1], camera_box[0])))
     half = max(box[3:6]) / 2
     axes.set(xlim=(-half, half), ylim=(-half, half), zlim=(-half, half))
@@ -99,7 +96,7 @@ def draw(examples, path):
         image = tf.io.decode_jpeg(example["image/encoded"]).numpy()
         size = (image.shape[1], image.shape[0])
         crop = example["image/crop_box"]
-        calibration, metadata = calibration_and_metadata(example)
+        camera_inputs = camera_of(example)
         panels = [figure.add_subplot(grid[row, 4 * col + k]) for k in range(3)]
         for axes in panels:
             axes.imshow(image)
@@ -108,8 +105,8 @@ def draw(examples, path):
                             f"{example['object/class'].decode()}", fontsize=6)
         points = example["lidar/points"]
         if len(points):
-            uv, depth, valid = (t.numpy() for t in camera.project_points(
-                points.astype(np.float64), calibration, metadata))
+            uv, depth, valid = (t.numpy() for t in camera.project_into_image(
+                points.astype(np.float64), camera_inputs))
             uv = _to_crop(uv[valid], crop, size)
             panels[1].scatter(uv[:, 0], uv[:, 1], s=1.5, c=depth[valid], cmap="turbo")
         panels[1].set_title(f"{len(points)} points", fontsize=6)
@@ -120,7 +117,8 @@ def draw(examples, path):
             axes.set_ylim(size[1], 0)
         distance = np.linalg.norm(example["box/3d"][:2])
         panels[2].set_title(f"{distance:.1f} m", fontsize=6)
-        _draw_3d(figure.add_subplot(grid[row, 4 * col + 3], projection="3d"), example, calibration)
+        _draw_3d(figure.add_subplot(grid[row, 4 * col + 3], projection="3d"), example,
+                 camera_inputs)
     atomic_write(path, lambda temporary: figure.savefig(temporary, dpi=DPI, format="png",
                                                         bbox_inches="tight"))
     return path

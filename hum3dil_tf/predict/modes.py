@@ -102,12 +102,10 @@ def dataset(predictor, data_dir, split, count, out_dir):
     crops, points_uv, pred, true, visibility, records = [], [], [], [], [], []
     for example, row, answer in zip(examples, rows, answers):
         values = {key: value.numpy() for key, value in example.items()}
-        inputs = {key: value.numpy() for key, value in schema.camera_inputs(example).items()}
         crop = row["image"]
         lidar_m = values["lidar/points"].reshape(-1, 3)
-        uv_px, _, valid = (t.numpy() for t in camera.project_points(
-            lidar_m, {k: inputs[k] for k in camera.CALIBRATION_KEYS},
-            {k: inputs[k] for k in camera.IMAGE_METADATA_KEYS}))
+        uv_px, _, valid = (t.numpy() for t in camera.project_into_image(
+            lidar_m, schema.camera_inputs(example)))
         box = values["image/crop_box"]
         scale = np.array([crop.shape[1], crop.shape[0]]) / (box[2:] - box[:2])
         crops.append(crop)

@@ -36,9 +36,10 @@ uint8 tensor`, inputs in alphabetical order); `check_dtypes` names the input.
 The graph does all the preprocessing (`preprocess`): the crop is resized to the config's
 crop size (hum3dil_tf.crop.resize_crop, as the input pipeline does); the points are trimmed
 to max_points or padded to the request's largest count (`points.select_points`, so that the
-cost follows the points) and moved into the box frame (`decoding.model_inputs`, the input
-pipeline's too); poses and times are re-centred in float64 (hum3dil_tf.data.schema.recentre),
-then cast to float32; the model renders the depth image itself. Bad requests get an
+cost follows the points) and stay in the vehicle frame (`decoding.model_inputs`, the input
+pipeline's too; the model moves them into the box frame); poses and times are re-centred in
+float64 (hum3dil_tf.data.schema.recentre), then cast to float32 into the camera group; the
+model renders the depth image itself. Bad requests get an
 InvalidArgumentError naming the input (TF Serving answers it with HTTP 400):
   * a wrong rank or inner size (`EnsureShape`), a batch of 0 rows, a batch size that differs
     from image's;
@@ -226,13 +227,16 @@ def preprocess(inputs, config):
         "image": crop.resize_crop(inputs["image"], config.crop_height_px, config.crop_width_px),
         "crop_box": inputs["crop_box"],
         "box_3d": inputs["box_3d"],
-        "intrinsic": inputs["intrinsic"],
-        "extrinsic": inputs["extrinsic"],
-        "width": tf.cast(inputs["width"], tf.float32),
-        "height": tf.cast(inputs["height"], tf.float32),
-        "rolling_shutter_direction": inputs["rolling_shutter_direction"],
-        "velocity": inputs["velocity"],
-        **{name: tf.cast(value, tf.float32) for name, value in schema.recentre(inputs).items()},
+        "camera": {
+            "intrinsic": inputs["intrinsic"],
+            "extrinsic": inputs["extrinsic"],
+            "width": tf.cast(inputs["width"], tf.float32),
+            "height": tf.cast(inputs["height"], tf.float32),
+            "rolling_shutter_direction": inputs["rolling_shutter_direction"],
+            "velocity": inputs["velocity"],
+            **{name: tf.cast(value, tf.float32)
+               for name, value in schema.recentre(inputs).items()},
+        },
     }
     points_vehicle, points_mask = select_points(
         inputs["points_vehicle"], inputs["num_points"], config.max_points)
