@@ -157,8 +157,7 @@ def test_augment_example_is_seeded_and_bounded():
     a = augment_example(example, seed, point_jitter_m=0.05)
     b = augment_example(example, seed, point_jitter_m=0.05)
     c = augment_example(example, tf.constant([1, 3], tf.int64), point_jitter_m=0.05)
-    for key in a:
-        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    tf.nest.map_structure(np.testing.assert_array_equal, a, b)
     assert not np.array_equal(a["points"], c["points"])
     for augmented in (a, c):
         image = augmented["image"].numpy()
@@ -174,5 +173,4 @@ def test_augment_example_is_seeded_and_bounded():
     always = augment_example(example, seed, flip_probability=1.0, point_jitter_m=0.0,
                              brightness_delta=0.0, contrast_delta=0.0, saturation_delta=0.0)
     flipped = flip_example(example)
-    for key in always:
-        np.testing.assert_array_equal(always[key], flipped[key], err_msg=key)
+    tf.nest.map_structure(np.testing.assert_array_equal, always, flipped)

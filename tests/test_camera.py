@@ -456,6 +456,18 @@ def test_bad_inputs_raise_errors_naming_the_input(points, calibration, metadata,
         camera.project_points(points, calibration, metadata)
 
 
+def test_the_camera_group_projects_as_its_two_parts_and_names_a_missing_key():
+    calibration, metadata = _calibration(), _recentred_float32(_moving_metadata())
+    points = _points_in_front(n=5)
+    group = {**calibration, **metadata}
+    assert sorted(group) == sorted(camera.CAMERA_KEYS)
+    for got, want in zip(camera.project_into_image(points, group),
+                         camera.project_points(points, calibration, metadata)):
+        np.testing.assert_array_equal(got.numpy(), want.numpy())
+    with pytest.raises(ValueError, match=r"camera: missing keys \['frame_pose'\]"):
+        camera.project_into_image(points, {k: v for k, v in group.items() if k != "frame_pose"})
+
+
 def test_camera_projection_layer():
     layer = CameraProjection()
     calibration, metadata = _calibration(), _recentred_float32(_moving_metadata())

@@ -116,10 +116,10 @@ def recentre(metadata):
 
 
 def camera_inputs(parsed):
-    """The calibration and image metadata (hum3dil_tf.camera.CALIBRATION_KEYS,
-    IMAGE_METADATA_KEYS) of a parsed example (parse_example's dict, tensors or NumPy), as the
-    model takes them: tensors, extrinsic and poses [4, 4], width and height float32,
-    rolling_shutter_direction int32, times float32 scalars."""
+    """The camera group (hum3dil_tf.camera.CAMERA_KEYS: the calibration and image metadata)
+    of a parsed example (parse_example's dict, tensors or NumPy), as the model takes it:
+    tensors, extrinsic and poses [4, 4], width and height float32, rolling_shutter_direction
+    int32, times float32 scalars."""
     pose_timestamp, shutter, trigger, readout_done = tf.unstack(parsed["camera/timing"])
     return {
         "intrinsic": tf.convert_to_tensor(parsed["camera/intrinsic"]),
