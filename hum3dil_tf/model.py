@@ -53,9 +53,11 @@ class HUM3DIL(keras.Model):
 
     Call: the input dict of docs/CONTRACTS.md -> {"keypoints_3d_box" [B, 14, 3] (m),
     "keypoints_3d" [B, 14, 3] (vehicle frame, m), "keypoints_2d" [B, 14, 2] (full-image px),
-    "keypoints_2d_valid" [B, 14] bool (the projection of the joint is valid)}.
-    The number of points N may differ from config.max_points: padding does not change the
-    output. Training: hum3dil_tf.task.HUM3DILTask (loss = L3D + lambda_2d * L2D).
+    "keypoints_2d_valid" [B, 14] bool (the projection of the joint is valid)}. The points and
+    the camera group come in the vehicle frame; the model moves the points into the box frame
+    of box_3d for its tokens. The number of points N may differ from config.max_points:
+    padding (whatever its rows hold) does not change the output. Training:
+    hum3dil_tf.task.HUM3DILTask (loss = L3D + lambda_2d * L2D).
 
     Precision: the model's dtype policy (`dtype`, e.g. "mixed_bfloat16"; saved with it) is
     the U-Net's and the backbone's, whose matrix products it runs in bfloat16 with float32

@@ -22,7 +22,8 @@ class PointTokens(keras.layers.Layer):
     (focal lengths, principal point, distortion), scaled to order 1 (focal lengths in
     thousands of px, the principal point as a fraction of the image size; the distortion
     coefficients are already small). The extrinsics and the rolling shutter are left out: the
-    points are in the box frame and their pixels are computed outside the network. The paper's
+    tokens see the points in the box frame, and the camera model places them in the image
+    before the tokens (the model's CameraProjection). The paper's
     Transformer count (3,229,696) fits a token of D_f + D_p + 3 with our embedding, joint tokens
     and final LayerNorm; with 9 camera values and D_f = D_p = 128 our Transformer has
     3,231,232 parameters (+0.05 %), so the count cannot tell the two apart.
