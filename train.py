@@ -24,6 +24,7 @@ USER_ERRORS = (FileNotFoundError, FileExistsError, schema.DatasetError, RunError
 def make_parser():
     parser = argparse.ArgumentParser(prog="train.py", description=__doc__)
     cli.add_config_flags(parser, configs.TrainConfig, cli.TRAIN_FLAGS)
+    cli.add_config_flags(parser, configs.DataConfig, cli.DATA_FLAGS)
     parser.add_argument("--preset", choices=sorted(configs.PRESETS), default="paper")
     parser.add_argument("--data", type=cli.existing_folder,
                         help=f"dataset folder (default: {default_data.DEFAULT_DATA_DIR}, "
@@ -48,7 +49,7 @@ def make_parser():
 
 
 def parse_args(parser, argv=None):
-    """(args, ModelConfig, TrainConfig); a bad flag ends the CLI naming it."""
+    """(args, ModelConfig, TrainConfig, DataConfig); a bad flag ends the CLI naming it."""
     args = parser.parse_args(argv)
     if args.resume and args.init_from:
         parser.error("argument --init-from: not with --resume (a resumed run continues from "
@@ -66,24 +67,28 @@ def parse_args(parser, argv=None):
             training.check_tf_config(os.environ["TF_CONFIG"])
         except ValueError as error:
             parser.error(f"argument --strategy: {error}")
-    train_config = cli.config_from_flags(parser, configs.TrainConfig, args, cli.TRAIN_FLAGS)
+    flags = {**cli.TRAIN_FLAGS, **cli.DATA_FLAGS}
+    train_config = cli.config_from_flags(parser, configs.TrainConfig, args, flags)
+    data_config = cli.config_from_flags(parser, configs.DataConfig, args, flags)
+    with cli.flag_errors(parser, flags):
+        configs.check_batch_mix(train_config, data_config)
     model_config = configs.get_preset(args.preset).seeded_from(train_config)
-    if train_config.point_buckets > model_config.max_points:
+    if data_config.point_buckets > model_config.max_points:
         parser.error(f"argument --point-buckets: expected at most the {args.preset} preset's "
-                     f"max_points ({model_config.max_points}), got {train_config.point_buckets}")
-    return args, model_config, train_config
+                     f"max_points ({model_config.max_points}), got {data_config.point_buckets}")
+    return args, model_config, train_config, data_config
 
 
 def main(argv=None):
     parser = make_parser()
-    args, model_config, train_config = parse_args(parser, argv)
+    args, model_config, train_config, data_config = parse_args(parser, argv)
     out = args.out or os.path.join(DEFAULT_RUNS_DIR, time.strftime("%Y%m%d-%H%M%S"))
     try:
         atomic_file.check_folder_writable(out, "--out")  # before the data is made or read
         data_dir = args.data or default_data.ensure_default_data(
             num_examples=args.synthetic_examples, seed=args.seed)
-        training.train(model_config, train_config, data_dir, out, resume=args.resume,
-                       strategy_name=args.strategy, strict=args.strict,
+        training.train(model_config, train_config, data_dir, out, data_config=data_config,
+                       resume=args.resume, strategy_name=args.strategy, strict=args.strict,
                        init_from=args.init_from)
     except USER_ERRORS as error:
         cli.exit_with_error(parser, error)

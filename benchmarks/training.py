@@ -12,7 +12,7 @@ Tracing: Keras traces the step for the first batch's shape, then once more for a
 (tf.function's reduce_retracing), so the untimed warm-up runs two batches of different point
 counts where there are. Configurations: each precision of PRECISIONS (TrainConfig.precision,
 the model's Keras dtype policy) x "padded" (every batch padded to max_points, point_buckets
-0) and "bucketed" (TrainConfig.point_buckets = --point-buckets). Both draw their batches
+0) and "bucketed" (DataConfig.point_buckets = --point-buckets). Both draw their batches
 with the same seed, so with --steps a multiple of batching.BUCKET_WINDOW_BATCHES they train
 on the same examples with the same points, the bucketed batches only cut to fewer padding
 rows.
@@ -21,11 +21,11 @@ the same run and data. Where the CPU has no bfloat16 matrix instructions (AMX or
 benchmarks.common.cpu_bf16_support), bfloat16 would run emulated, slower than float32: its
 configurations are not timed and the figures say why (`skipped`). On a GPU they are timed.
 
-Input pipeline: hum3dil_tf.data.pipeline.train_dataset(DIR, "train", preset, batch,
-augment=True) as training builds it, padded and bucketed, iterated without a
-model: --warmup-batches untimed batches (fill the shuffle and prefetch buffers), then
---pipeline-batches timed ones. Its rate over the training step's is the headroom (goal: at
-least 3); during training the two share the same cores, so the headroom there is smaller.
+Input pipeline: the training batches (hum3dil_tf.training.train_batches, augment on) as
+training builds them, padded and bucketed, iterated without a model: --warmup-batches
+untimed batches (fill the shuffle and prefetch buffers), then --pipeline-batches timed ones.
+Its rate over the training step's is the headroom (goal: at least 3); during training the two
+share the same cores, so the headroom there is smaller.
 
 Peak memory: each measurement runs in a fresh spawned process and reports that process's peak
 resident set size (resource.getrusage ru_maxrss), which counts TensorFlow's native buffers
@@ -58,7 +58,7 @@ DEFAULT_DATA = os.path.join("data", "bench")  # relative to the working folder
 GENERATED_EXAMPLES = 200
 PRESETS = ("small", "paper")
 PRECISIONS = ("float32", "mixed_bfloat16")  # TrainConfig.precision values
-POINT_BUCKETS = 8  # the bucketed configurations' TrainConfig.point_buckets
+POINT_BUCKETS = 8  # the bucketed configurations' DataConfig.point_buckets
 
 
 def _peak_rss_mib():
@@ -82,11 +82,11 @@ def pipeline_rate(data_dir, preset, batch_size, warmup_batches, batches, point_b
     """{examples_per_s, peak_rss_mib} of the training input pipeline alone."""
     import tensorflow as tf
 
-    from hum3dil_tf.config import get_preset
-    from hum3dil_tf.data import pipeline
+    from hum3dil_tf.config import DataConfig, get_preset
+    from hum3dil_tf.training import train_batches
 
-    dataset = pipeline.train_dataset(data_dir, "train", get_preset(preset), batch_size,
-                                     point_buckets=point_buckets, augment=True, seed=0)
+    dataset = train_batches(data_dir, get_preset(preset), batch_size,
+                            DataConfig(point_buckets=point_buckets, augment=True), seed=0)
     iterator = iter(dataset)
     for _ in range(warmup_batches):
         next(iterator)
@@ -112,18 +112,16 @@ def training_step_rate(data_dir, preset, batch_size, steps, precision="float32",
     padded point count),
     precision, point_buckets, jit_compile, load_average (before, after), peak_rss_mib} of fit
     on the first `steps` training batches, held in memory."""
-    from hum3dil_tf.config import TrainConfig, get_preset
-    from hum3dil_tf.data import pipeline
+    from hum3dil_tf.config import DataConfig, TrainConfig, get_preset
     from hum3dil_tf.model import build_model
     from hum3dil_tf.task import compile_for_training
+    from hum3dil_tf.training import train_batches
 
     load_before = _load_average()
     config = get_preset(preset)
-    train_config = TrainConfig(batch_size=batch_size, precision=precision,
-                               point_buckets=point_buckets)
-    batches = list(pipeline.train_dataset(
-        data_dir, "train", config, batch_size, frac_3d=train_config.frac_3d,
-        point_buckets=point_buckets, augment=True, seed=0).take(steps))
+    train_config = TrainConfig(batch_size=batch_size, precision=precision)
+    data_config = DataConfig(point_buckets=point_buckets, augment=True)
+    batches = list(train_batches(data_dir, config, batch_size, data_config, seed=0).take(steps))
     task = compile_for_training(build_model(config, dtype=precision), train_config,
                                 steps_per_epoch=1000)
     # Untimed: the first batch, and the first of another point count if there is one: Keras
@@ -260,7 +258,7 @@ def main(argv=None):
                         help="timed training steps (a multiple of 16, the batches grouped by "
                              "point count at a time, compares the same examples)")
     parser.add_argument("--point-buckets", type=int, default=POINT_BUCKETS,
-                        help="TrainConfig.point_buckets of the bucketed configurations")
+                        help="DataConfig.point_buckets of the bucketed configurations")
     parser.add_argument("--warmup-batches", type=int, default=16)
     parser.add_argument("--pipeline-batches", type=int, default=48,
                         help="timed pipeline batches (bucketed: whole windows of 16 are made "

@@ -5,22 +5,19 @@ A type raises argparse.ArgumentTypeError, which argparse reports naming the flag
 """
 
 import argparse
+import contextlib
 import dataclasses
 import math
 import os
 import sys
 import urllib.parse
 
-# TrainConfig field -> (its flag, help): the one spelling of the training flags of every CLI
-# (train.py takes them all, the experiments some); type and default are the field's
-# (add_config_flags).
+# TrainConfig and DataConfig field -> (its flag, help): the one spelling of the training flags
+# of every CLI (train.py takes them all, the experiments some); type and default are the
+# field's (add_config_flags).
 TRAIN_FLAGS = {
     "lambda_2d": ("--lambda", "weight of the 2D reprojection loss (px) against L3D (m), >= 0"),
     "batch_size": ("--batch-size", None),
-    "frac_3d": ("--frac-3d", "fraction of each batch with 3D labels (exact)"),
-    "point_buckets": ("--point-buckets", "pad each batch to the smallest of this many point "
-                                         "counts that holds it, batches grouped by point "
-                                         "count (0: pad to the preset's max_points)"),
     "epochs": ("--epochs", None),
     "steps_per_epoch": ("--steps-per-epoch", "0: one pass over the train split"),
     "learning_rate": ("--lr", None),
@@ -31,11 +28,17 @@ TRAIN_FLAGS = {
     "warmup_steps": ("--warmup-steps", "the learning rate ramps up linearly over these first "
                                        "steps (0: none)"),
     "seed": ("--seed", "seed of the data order, the initial weights and the Fourier features"),
+    "precision": ("--precision", "Keras dtype policy: float32, or mixed_bfloat16 (bfloat16 "
+                                 "U-Net and backbone; geometry, losses and outputs float32)"),
+}
+DATA_FLAGS = {
+    "frac_3d": ("--frac-3d", "fraction of each batch with 3D labels (exact)"),
+    "point_buckets": ("--point-buckets", "pad each batch to the smallest of this many point "
+                                         "counts that holds it, batches grouped by point "
+                                         "count (0: pad to the preset's max_points)"),
     "augment": ("--augment", "flip / point jitter / colour jitter (not in the paper)"),
     "cache_examples": ("--cache-examples", "decode the train split once and hold it in memory "
                                            "(faster steps on a CPU; needs the RAM)"),
-    "precision": ("--precision", "Keras dtype policy: float32, or mixed_bfloat16 (bfloat16 "
-                                 "U-Net and backbone; geometry, losses and outputs float32)"),
 }
 
 
@@ -117,17 +120,26 @@ def add_config_flags(parser, config_class, flags):
 
 
 def train_flags(*fields, **helps):
-    """The entries of TRAIN_FLAGS for fields, each help replaced where helps names its field."""
-    return {field: (TRAIN_FLAGS[field][0], helps.get(field, TRAIN_FLAGS[field][1]))
-            for field in fields}
+    """The entries of TRAIN_FLAGS and DATA_FLAGS for fields, each help replaced where helps
+    names its field."""
+    known = {**TRAIN_FLAGS, **DATA_FLAGS}
+    return {field: (known[field][0], helps.get(field, known[field][1])) for field in fields}
 
 
 def config_from_flags(parser, config_class, args, flags):
-    """config_class with the fields of flags (add_config_flags) from args, the others their
-    defaults; a value that the config refuses (ValueError "FIELD: ...") ends the CLI naming
-    FIELD's flag."""
+    """config_class with its fields among flags (add_config_flags) from args, the others their
+    defaults; a value that the config refuses ends the CLI naming its flag (flag_errors)."""
+    fields = {field.name for field in dataclasses.fields(config_class)}
+    with flag_errors(parser, flags):
+        return config_class(**{name: getattr(args, name) for name in flags if name in fields})
+
+
+@contextlib.contextmanager
+def flag_errors(parser, flags):
+    """A ValueError "FIELD: ..." raised in the block ends the CLI naming FIELD's flag of flags
+    ({field: (flag, help)})."""
     try:
-        return config_class(**{name: getattr(args, name) for name in flags})
+        yield
     except ValueError as error:
         parser.error(f"argument {flags[str(error).split(':')[0]][0]}: {error}")
 

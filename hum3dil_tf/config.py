@@ -130,10 +130,6 @@ class TrainConfig(_JsonConfig):
 
     lambda_2d: float = 0.01  # weight of L2D (px) against L3D (m), >= 0
     batch_size: int = 16
-    frac_3d: float = 0.25
-    # Training batches padded to the smallest of this many point counts that holds their
-    # points, grouped by point count (0: every batch padded to max_points): data.pipeline.
-    point_buckets: int = 8
     epochs: int = 50
     steps_per_epoch: int = 0  # 0: one pass over the train split per epoch
     learning_rate: float = 1e-4
@@ -141,10 +137,6 @@ class TrainConfig(_JsonConfig):
     lr_schedule: str = "exponential"  # one of LR_SCHEDULES
     warmup_steps: int = 0
     seed: int = 0  # < 2**32 (NumPy's seed range)
-    augment: bool = False  # not in the paper; --augment turns it on
-    # Decode the train split once and hold it in memory (data.batching.ExampleCache): faster
-    # steps where decoding competes with training for the CPU; off for splits too big for RAM.
-    cache_examples: bool = False
     precision: str = "float32"  # one of PRECISIONS: the model's Keras dtype policy
 
     def __post_init__(self):
@@ -153,18 +145,11 @@ class TrainConfig(_JsonConfig):
         if self.lr_schedule not in LR_SCHEDULES:
             raise ValueError(
                 f"lr_schedule: expected one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
-        for field in ("batch_size", "point_buckets", "epochs", "steps_per_epoch", "warmup_steps",
-                      "seed"):
-            value = getattr(self, field)
-            if not isinstance(value, int) or isinstance(value, bool):
-                raise ValueError(f"{field}: expected an integer, got {value!r}")
+        _check_integers(self, ("batch_size", "epochs", "steps_per_epoch", "warmup_steps", "seed"))
         # Written so that NaN fails every check (its comparisons are all False).
         checks = (
             ("lambda_2d", 0 <= self.lambda_2d < float("inf"), "a finite number >= 0"),
             ("batch_size", self.batch_size >= 1, "an integer >= 1"),
-            ("frac_3d", 0 <= self.frac_3d <= 1, "a fraction in [0, 1]"),
-            ("point_buckets", self.point_buckets >= 0,
-             "an integer >= 0 (0: batches padded to max_points)"),
             ("epochs", 1 <= self.epochs < MAX_COUNT, "an integer in [1, 2**31)"),
             ("steps_per_epoch", 0 <= self.steps_per_epoch < MAX_COUNT,
              "an integer in [0, 2**31) (0: one pass over the train split)"),
@@ -174,31 +159,71 @@ class TrainConfig(_JsonConfig):
              "an integer in [0, 2**31) (0: no warm-up)"),
             ("seed", 0 <= self.seed < 2**32, "an integer in [0, 2**32)"),
         )
-        for field, ok, expected in checks:
-            if not ok:
-                raise ValueError(f"{field}: expected {expected}, got {getattr(self, field)}")
-        if self.frac_3d == 0 and self.lambda_2d == 0:
-            raise ValueError("lambda_2d: expected > 0 with frac_3d 0, got 0: no batch has a 3D "
-                             "label, so L2D is the only loss that trains the model")
-        self._check_batch_shares()
+        _check_ranges(self, checks)
 
-    def _check_batch_shares(self):
-        """ValueError naming frac_3d unless every batch holds at least one example of each
-        kind that frac_3d asks for: round(frac_3d * batch_size) >= 1 when frac_3d > 0, and
-        batch_size minus that >= 1 when frac_3d < 1."""
-        num_3d = num_3d_per_batch(self.frac_3d, self.batch_size)
-        got = f"got round({self.frac_3d} * batch_size {self.batch_size}) = {num_3d}"
-        if self.frac_3d > 0 and num_3d < 1:
-            raise ValueError(
-                f"frac_3d: expected at least 1 3D-labelled example in every batch, {got}; use "
-                f"frac_3d >= 0.5 / batch_size ({0.5 / self.batch_size:.3g}), a larger "
-                "batch_size (--batch-size) or frac_3d 0")
-        if self.frac_3d < 1 and num_3d > self.batch_size - 1:
-            raise ValueError(
-                f"frac_3d: expected at least 1 2D-only example in every batch, {got} of "
-                f"{self.batch_size}; use frac_3d < 1 - 0.5 / batch_size "
-                f"({1 - 0.5 / self.batch_size:.3g}), a larger batch_size (--batch-size) or "
-                "frac_3d 1")
+
+@dataclasses.dataclass(frozen=True)
+class DataConfig(_JsonConfig):
+    """How training draws its batches from the train split (hum3dil_tf.data.pipeline.
+    train_dataset). The batch size is TrainConfig's; check_batch_mix checks the two together.
+
+    Raises ValueError naming the field for a value out of range (NaN included).
+    """
+
+    frac_3d: float = 0.25  # share of 3D-labelled examples in every batch, exact
+    # Training batches padded to the smallest of this many point counts that holds their
+    # points, grouped by point count (0: every batch padded to max_points): data.batching.
+    point_buckets: int = 8
+    augment: bool = False  # not in the paper; --augment turns it on
+    # Decode the train split once and hold it in memory (data.batching.ExampleCache): faster
+    # steps where decoding competes with training for the CPU; off for splits too big for RAM.
+    cache_examples: bool = False
+
+    def __post_init__(self):
+        _check_integers(self, ("point_buckets",))
+        _check_ranges(self, (
+            ("frac_3d", 0 <= self.frac_3d <= 1, "a fraction in [0, 1]"),
+            ("point_buckets", self.point_buckets >= 0,
+             "an integer >= 0 (0: batches padded to max_points)"),
+        ))
+
+
+def check_batch_mix(train_config, data_config):
+    """ValueError naming the field unless the two configs can train together: frac_3d must
+    give every batch of batch_size at least one example of each kind it asks for
+    (round(frac_3d * batch_size) >= 1 when frac_3d > 0, batch_size minus that >= 1 when
+    frac_3d < 1), and lambda_2d must be > 0 when frac_3d is 0 (L2D is then the only loss)."""
+    frac_3d, batch_size = data_config.frac_3d, train_config.batch_size
+    if frac_3d == 0 and train_config.lambda_2d == 0:
+        raise ValueError("lambda_2d: expected > 0 with frac_3d 0, got 0: no batch has a 3D "
+                         "label, so L2D is the only loss that trains the model")
+    num_3d = num_3d_per_batch(frac_3d, batch_size)
+    got = f"got round({frac_3d} * batch_size {batch_size}) = {num_3d}"
+    if frac_3d > 0 and num_3d < 1:
+        raise ValueError(
+            f"frac_3d: expected at least 1 3D-labelled example in every batch, {got}; use "
+            f"frac_3d >= 0.5 / batch_size ({0.5 / batch_size:.3g}), a larger "
+            "batch_size (--batch-size) or frac_3d 0")
+    if frac_3d < 1 and num_3d > batch_size - 1:
+        raise ValueError(
+            f"frac_3d: expected at least 1 2D-only example in every batch, {got} of "
+            f"{batch_size}; use frac_3d < 1 - 0.5 / batch_size "
+            f"({1 - 0.5 / batch_size:.3g}), a larger batch_size (--batch-size) or frac_3d 1")
+
+
+def _check_integers(config, fields):
+    """ValueError naming the first of fields whose value is not an int (a bool is not)."""
+    for field in fields:
+        value = getattr(config, field)
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise ValueError(f"{field}: expected an integer, got {value!r}")
+
+
+def _check_ranges(config, checks):
+    """ValueError naming the field of the first (field, ok, expected) of checks not ok."""
+    for field, ok, expected in checks:
+        if not ok:
+            raise ValueError(f"{field}: expected {expected}, got {getattr(config, field)}")
 
 
 # "paper": the paper's network (U-Net 2,095,392 parameters, Transformer 3,231,232 against the

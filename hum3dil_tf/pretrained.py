@@ -4,8 +4,9 @@ makes it from a fresh clone.
   python -m hum3dil_tf.pretrained [--out saved_models/hum3dil-synthetic] [--work build/pretrained]
 
 generates the synthetic dataset (DATA_NUM_EXAMPLES examples, seed DATA_SEED) into WORK/data,
-trains the small preset on it into WORK/run (TRAIN_CONFIG, fixed seed), evaluates its best
-checkpoint and the mean training pose on the test split, and writes into OUT:
+trains the small preset on it into WORK/run (TRAIN_CONFIG and DATA_CONFIG, fixed seed),
+evaluates its best checkpoint and the mean training pose on the test split, and writes into
+OUT:
 
   1/                          the SavedModel with `serving_default` (TF Serving serves OUT)
   hum3dil-synthetic.keras     the same weights without optimizer state (eval.py --checkpoint,
@@ -39,7 +40,7 @@ import keras  # noqa: E402
 
 from hum3dil_tf import cli, devices, evaluation, export, training  # noqa: E402
 from hum3dil_tf.atomic_file import atomic_write  # noqa: E402
-from hum3dil_tf.config import TrainConfig, get_preset  # noqa: E402
+from hum3dil_tf.config import DataConfig, TrainConfig, get_preset  # noqa: E402
 from hum3dil_tf.data import schema  # noqa: E402
 from hum3dil_tf.json_file import write_json  # noqa: E402
 from hum3dil_tf.model import build_model  # noqa: E402
@@ -56,9 +57,9 @@ DATA_NUM_EXAMPLES = 20000
 DATA_SEED = 0
 # About an hour of a 2-core CPU: 12,000 steps of 16 examples (12 passes of 1,000 steps over
 # the 16,000 training examples), the Table 3 learning rate decayed to 0 by the cosine.
-TRAIN_CONFIG = TrainConfig(lambda_2d=0.01, batch_size=16, frac_3d=0.25, epochs=12,
-                           steps_per_epoch=1000, learning_rate=3e-4, lr_schedule="cosine",
-                           cache_examples=True, seed=0)
+TRAIN_CONFIG = TrainConfig(lambda_2d=0.01, batch_size=16, epochs=12, steps_per_epoch=1000,
+                           learning_rate=3e-4, lr_schedule="cosine", seed=0)
+DATA_CONFIG = DataConfig(frac_3d=0.25, cache_examples=True)
 
 
 def shipped_keras_path(model_dir=DEFAULT_DIR):
@@ -77,15 +78,16 @@ def generator_command(data_dir):
 
 
 def train_command(data_dir, run_dir):
-    """The train.py command line that trains TRAIN_CONFIG (its flags that differ from the
-    defaults)."""
-    defaults = TrainConfig()
+    """The train.py command line that trains TRAIN_CONFIG and DATA_CONFIG (its flags that
+    differ from the defaults)."""
     words = ["python train.py", f"--preset {PRESET}", f"--data {data_dir}", f"--out {run_dir}"]
-    for field, (flag, _) in cli.TRAIN_FLAGS.items():
-        value = getattr(TRAIN_CONFIG, field)
-        if value == getattr(defaults, field) and field != "lambda_2d":
-            continue
-        words.append(flag if isinstance(value, bool) else f"{flag} {value}")
+    for config, flags in ((TRAIN_CONFIG, cli.TRAIN_FLAGS), (DATA_CONFIG, cli.DATA_FLAGS)):
+        defaults = type(config)()
+        for field, (flag, _) in flags.items():
+            value = getattr(config, field)
+            if value == getattr(defaults, field) and field != "lambda_2d":
+                continue
+            words.append(flag if isinstance(value, bool) else f"{flag} {value}")
     return " ".join(words)
 
 
@@ -132,7 +134,7 @@ def make(out_dir=DEFAULT_DIR, work_dir=DEFAULT_WORK_DIR):
     finished = run.exists() and len(run.read_history()) >= TRAIN_CONFIG.epochs
     if not finished:
         print(f"training: {train_command(data_dir, run_dir)}")
-        training.train(model_config, TRAIN_CONFIG, data_dir, run_dir,
+        training.train(model_config, TRAIN_CONFIG, data_dir, run_dir, data_config=DATA_CONFIG,
                        resume=run.exists() or bool(run.checkpoints()))
     model = weights_only_copy(load_model(run.best_path))
     os.makedirs(out_dir, exist_ok=True)
@@ -162,6 +164,7 @@ def make(out_dir=DEFAULT_DIR, work_dir=DEFAULT_WORK_DIR):
         "parameters": model.count_params(),
         "model_config": dataclasses.asdict(model.config),
         "train_config": TRAIN_CONFIG.to_dict(),
+        "data_config": DATA_CONFIG.to_dict(),
     }
     record = {"provenance": provenance, "test": results}
     write_json(os.path.join(out_dir, "metrics.json"), record)

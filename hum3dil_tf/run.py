@@ -2,7 +2,9 @@
 
 Layout (RUN = train.py --out):
   RUN/config.json                 {"model": ModelConfig fields, "train": TrainConfig fields,
-                                   "data": absolute data folder, "strategy": name}
+                                   "data_config": DataConfig fields, "data": absolute data
+                                   folder, "strategy": name}; one written before DataConfig
+                                   reads as this (with_current_sections)
   RUN/checkpoints/epoch-NNN.keras the HUM3DILTask (network, optimizer state) after epoch
                                   NNN (1-based)
   RUN/best.keras                  a copy of the checkpoint with the lowest validation MPJPE
@@ -20,6 +22,7 @@ the next training in the folder removes those whose process is gone.
 
 import contextlib
 import csv
+import dataclasses
 import fcntl
 import glob
 import json
@@ -31,6 +34,7 @@ import zipfile
 import keras
 
 from hum3dil_tf import atomic_file
+from hum3dil_tf.config import DataConfig
 from hum3dil_tf.losses import HUM3DILLoss
 from hum3dil_tf.model import HUM3DIL
 from hum3dil_tf.task import HUM3DILTask
@@ -41,8 +45,12 @@ MONITOR = "val_mpjpe_3d_cm"  # best.keras has the lowest value of this history c
 # with a cosine schedule, which spans the run's epochs: its checkpoints' optimizer would
 # train the epochs added at a rate of 0). Fewer would leave checkpoints past the run's end.
 RESUMABLE_FIELDS = ("epochs",)
-# TrainConfig fields added after runs were written, with the value those runs trained with.
-ADDED_TRAIN_FIELDS = {"lr_schedule": "exponential", "warmup_steps": 0, "cache_examples": False}
+# Fields added after runs were written, with the value those runs trained with.
+ADDED_TRAIN_FIELDS = {"lr_schedule": "exponential", "warmup_steps": 0}
+ADDED_DATA_FIELDS = {"cache_examples": False}
+# The DataConfig fields, which runs written before DataConfig hold in their "train" section.
+DATA_FIELDS = tuple(field.name for field in dataclasses.fields(DataConfig))
+SECTIONS = ("model", "train", "data_config")  # config.json's sections of config fields
 _EPOCH_FILE = re.compile(r"epoch-(\d+)\.keras")
 _TEMPORARY = re.compile(r"\..+\.tmp-(\d+)(\.\w+)?")
 
@@ -58,6 +66,24 @@ def atomic_write(path, write):
         atomic_file.atomic_write(path, write)
     except atomic_file.FileWriteError as error:
         raise RunError(str(error)) from error
+
+
+def with_current_sections(stored):
+    """stored (a config.json or an experiment record, as JSON reads it) as this version writes
+    it: a file written before DataConfig gets its "data_config" from the DataConfig fields of
+    its "train" section, and each section the fields added since, with the value it trained
+    with (ADDED_TRAIN_FIELDS, ADDED_DATA_FIELDS). Anything that is not such a file is
+    returned as it is."""
+    train = stored.get("train")
+    if not isinstance(train, dict):
+        return stored
+    data = stored.get("data_config")
+    if "data_config" not in stored:
+        data = {name: train[name] for name in DATA_FIELDS if name in train}
+        train = {name: value for name, value in train.items() if name not in DATA_FIELDS}
+    if isinstance(data, dict):
+        data = {**ADDED_DATA_FIELDS, **data}
+    return {**stored, "train": {**ADDED_TRAIN_FIELDS, **train}, "data_config": data}
 
 
 def load_model(path):
@@ -181,8 +207,8 @@ class Run:
     # config.json
 
     def read_config(self):
-        """config.json as a dict (module docstring); RunError naming the file when absent or
-        unreadable."""
+        """config.json as a dict in this version's layout (module docstring); RunError naming
+        the file when absent or unreadable."""
         if not self.exists():
             raise RunError(f"{self.config_path}: no such file; {self.path} is not a training "
                            "run folder")
@@ -191,10 +217,13 @@ class Run:
                 stored = json.load(f)
         except (UnicodeDecodeError, json.JSONDecodeError) as error:
             raise RunError(f"{self.config_path}: not valid JSON ({error})") from error
-        if not (isinstance(stored, dict) and isinstance(stored.get("model"), dict)
-                and isinstance(stored.get("train"), dict) and isinstance(stored.get("data"), str)):
-            raise RunError(f"{self.config_path}: expected an object with model and train "
-                           "(objects) and data (a folder)")
+        if isinstance(stored, dict):
+            stored = with_current_sections(stored)
+        if not (isinstance(stored, dict) and all(isinstance(stored.get(section), dict)
+                                                 for section in SECTIONS)
+                and isinstance(stored.get("data"), str)):
+            raise RunError(f"{self.config_path}: expected an object with model, train and "
+                           "data_config (objects) and data (a folder)")
         return stored
 
     def data_dir(self):
@@ -202,24 +231,24 @@ class Run:
         return self.read_config()["data"]
 
     @staticmethod
-    def config(model_config, train_config, data_dir, strategy_name):
+    def config(model_config, train_config, data_config, data_dir, strategy_name):
         """What config.json holds for these settings, as JSON reads it back."""
         return {"model": model_config.to_dict(), "train": train_config.to_dict(),
-                "data": os.path.abspath(data_dir), "strategy": strategy_name}
+                "data_config": data_config.to_dict(), "data": os.path.abspath(data_dir),
+                "strategy": strategy_name}
 
     def check_resume(self, config):
         """RunError naming every setting of config (Run.config) that differs from the run's
-        config.json: a ModelConfig or TrainConfig field (but a RESUMABLE_FIELDS one that
-        grows) or the data folder. The strategy may change (it decides where, not what, the
-        run computes)."""
+        config.json: a ModelConfig, TrainConfig or DataConfig field (but a RESUMABLE_FIELDS
+        one that grows) or the data folder. The strategy may change (it decides where, not
+        what, the run computes)."""
         stored = self.read_config()
         differences = []
-        for section in ("model", "train"):
+        for section in SECTIONS:
             names = list(stored[section]) + [n for n in config[section]
                                              if n not in stored[section]]
             for name in names:
-                added = ADDED_TRAIN_FIELDS if section == "train" else {}
-                old = stored[section].get(name, added.get(name, "absent"))
+                old = stored[section].get(name, "absent")
                 new = config[section].get(name, "absent")
                 resumable = section == "train" and name in RESUMABLE_FIELDS
                 shrinks = resumable and type(new) is type(old) and new < old

@@ -31,7 +31,7 @@ import numpy as np
 import tensorflow as tf
 
 from hum3dil_tf import devices, plots
-from hum3dil_tf.config import num_3d_per_batch
+from hum3dil_tf.config import DataConfig, check_batch_mix, num_3d_per_batch
 from hum3dil_tf.data import batching, pipeline, records, schema, statistics
 from hum3dil_tf.model import build_model
 from hum3dil_tf.run import MONITOR, Run, RunError, load_model
@@ -174,28 +174,27 @@ class _CostEstimate(keras.callbacks.Callback):
                   "(README, Results); see --epochs and --steps-per-epoch for the budget")
 
 
-def check_data(data_dir, train_config, strict=False):
+def check_data(data_dir, batch_size, data_config, strict=False):
     """[RecordCount of train, of val] (records.count_records), each printed as one line.
 
     Raises FileNotFoundError (no dataset.json or shards) or schema.DatasetError when the data
-    cannot train train_config: an invalid dataset.json, a train split without the label kind
-    that every batch needs, an empty val split, or, when strict, a split that is not complete
-    (a record that does not parse or has implausible labels, a damaged shard, fewer or more
-    records than declared).
+    cannot train batches of batch_size drawn as data_config says: an invalid dataset.json, a
+    train split without the label kind that every batch needs, an empty val split, or, when
+    strict, a split that is not complete (a record that does not parse or has implausible
+    labels, a damaged shard, fewer or more records than declared).
     """
     counts = list(records.count_splits(data_dir, COUNTED_SPLITS, strict).values())
     for count in counts:
         print(count.summary())
     train_count, val_count = counts
-    batch_size = train_config.batch_size
-    num_3d = num_3d_per_batch(train_config.frac_3d, batch_size)
+    num_3d = num_3d_per_batch(data_config.frac_3d, batch_size)
     for kind, per_batch, available in (
             ("3D-labelled", num_3d, train_count.with_3d),
             ("2D-only", batch_size - num_3d, train_count.read - train_count.with_3d)):
         if per_batch and not available:
             raise schema.DatasetError(
                 f"{data_dir}/train: no readable {kind} example, but frac_3d "
-                f"{train_config.frac_3d} puts {per_batch} in every batch of {batch_size}")
+                f"{data_config.frac_3d} puts {per_batch} in every batch of {batch_size}")
     if not val_count.read:
         raise schema.DatasetError(f"{data_dir}/val: no readable example to validate on")
     return counts
@@ -229,17 +228,20 @@ def init_weights_from(model, path):
     model.set_weights(source.get_weights())
 
 
-def train(model_config, train_config, data_dir, run_dir, resume=False, strategy_name="default",
-          strict=False, verbose="auto", init_from=None):
+def train(model_config, train_config, data_dir, run_dir, data_config=None, resume=False,
+          strategy_name="default", strict=False, verbose="auto", init_from=None):
     """Trains into the run folder run_dir (module docstring); returns the history.csv rows.
+    data_config: how the batches are drawn from data_dir's train split (None: DataConfig()).
 
-    Raises, before writing anything: RunError when another process trains in run_dir (its
-    lock, Run.lock, is held while this trains) or run_dir cannot be written; FileNotFoundError
-    or schema.DatasetError for data that cannot train train_config (check_data; strict: any
-    damaged record); FileExistsError when run_dir holds a run and resume is False; RunError
-    when resume is True and run_dir holds no run, one with other settings
-    (Run.check_resume), or a history.csv that is damaged (Run.read_history) or lacks a row
-    of an epoch before the checkpoint it resumes from (best.keras could not be set again).
+    Raises, before writing anything: ValueError naming the field when train_config and
+    data_config cannot train together (config.check_batch_mix); RunError when another
+    process trains in run_dir (its lock, Run.lock, is held while this trains) or run_dir
+    cannot be written; FileNotFoundError or schema.DatasetError for data that cannot give
+    those batches (check_data; strict: any damaged record); FileExistsError when run_dir
+    holds a run and resume is False; RunError when resume is True and run_dir holds no run,
+    one with other settings (Run.check_resume), or a history.csv that is damaged
+    (Run.read_history) or lacks a row of an epoch before the checkpoint it resumes from
+    (best.keras could not be set again).
 
     init_from: a .keras file whose weights start a new run (init_weights_from; InitError when
     its network differs); a resumed run continues from its own checkpoint instead.
@@ -249,18 +251,20 @@ def train(model_config, train_config, data_dir, run_dir, resume=False, strategy_
     (docs/multi_worker.md); each checks the data and the run folder, then the chief alone
     writes the run folder (RunRecorder); the others return the rows they would have written.
     """
+    data_config = data_config or DataConfig()
+    check_batch_mix(train_config, data_config)
     strategy = make_strategy(strategy_name)  # first: before any TensorFlow op
     run = Run(run_dir)
     # The chief alone writes the run folder; it holds the lock from before its checks.
     with run.lock() if strategy.extended.should_checkpoint else contextlib.nullcontext():
-        return _train(strategy, run, model_config, train_config, data_dir, resume,
+        return _train(strategy, run, model_config, train_config, data_config, data_dir, resume,
                       strategy_name, strict, verbose, init_from)
 
 
-def _train(strategy, run, model_config, train_config, data_dir, resume, strategy_name, strict,
-           verbose, init_from):
+def _train(strategy, run, model_config, train_config, data_config, data_dir, resume,
+           strategy_name, strict, verbose, init_from):
     """train, in the run folder that this process has locked (the chief) or only reads."""
-    config = Run.config(model_config, train_config, data_dir, strategy_name)
+    config = Run.config(model_config, train_config, data_config, data_dir, strategy_name)
     if init_from:
         config["init_from"] = os.path.abspath(init_from)
     if resume:
@@ -271,7 +275,7 @@ def _train(strategy, run, model_config, train_config, data_dir, resume, strategy
                               "it or choose another --out")
     else:
         history = []
-    counts = check_data(data_dir, train_config, strict)
+    counts = check_data(data_dir, train_config.batch_size, data_config, strict)
     steps = train_config.steps_per_epoch or max(1, math.ceil(counts[0].read
                                                              / train_config.batch_size))
     chief = strategy.extended.should_checkpoint
@@ -309,13 +313,11 @@ def _train(strategy, run, model_config, train_config, data_dir, resume, strategy
                                              on_gpu=bool(tf.config.list_physical_devices("GPU")))]
         if chief:
             callbacks.insert(1, keras.callbacks.TensorBoard(run.logs_dir))
-        cache = batching.ExampleCache() if train_config.cache_examples else None
+        cache = batching.ExampleCache() if data_config.cache_examples else None
         for epoch in range(start_epoch, train_config.epochs):
-            dataset = pipeline.train_dataset(
-                data_dir, "train", model_config, train_config.batch_size,
-                frac_3d=train_config.frac_3d, point_buckets=train_config.point_buckets,
-                augment=train_config.augment,
-                seed=train_config.seed * EPOCH_SEED_STRIDE + epoch, cache=cache)
+            dataset = train_batches(data_dir, model_config, train_config.batch_size,
+                                    data_config, train_config.seed * EPOCH_SEED_STRIDE + epoch,
+                                    cache)
             if cache is not None and epoch == start_epoch:
                 print(cache.summary())
             task.fit(_shard_by_data(dataset), validation_data=val_data, initial_epoch=epoch,
@@ -334,6 +336,15 @@ def _train(strategy, run, model_config, train_config, data_dir, resume, strategy
     if history:
         _draw_learning_curve(run, history)
     return history
+
+
+def train_batches(data_dir, model_config, batch_size, data_config, seed, cache=None):
+    """pipeline.train_dataset of data_dir's train split drawn as data_config says, with seed;
+    cache: None, or the batching.ExampleCache that data_config.cache_examples asks for."""
+    return pipeline.train_dataset(
+        data_dir, "train", model_config, batch_size, frac_3d=data_config.frac_3d,
+        point_buckets=data_config.point_buckets, augment=data_config.augment, seed=seed,
+        cache=cache)
 
 
 def _history_before(run, history, start_epoch):

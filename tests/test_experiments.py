@@ -31,10 +31,13 @@ def test_run_experiment_trains_the_budget_evaluates_and_reads_back(synthetic_dat
     model_config = tiny_model_config()
     train_config = configs.TrainConfig(batch_size=4, epochs=1, steps_per_epoch=2,
                                        learning_rate=1e-3)
+    data_config = configs.DataConfig()
     run = str(tmp_path / "run")
-    record = experiment.run_experiment(model_config, train_config, synthetic_data, run, verbose=0)
+    record = experiment.run_experiment(model_config, train_config, data_config, synthetic_data,
+                                       run, verbose=0)
 
     assert record["train"]["steps_per_epoch"] == 2 and record["model"]["embed_dim"] == 16
+    assert record["data_config"] == data_config.to_dict()
     assert record["params"] > 0 and record["train_seconds"] > 0
     for split in experiment.SPLITS:
         assert record[split]["num_examples"] > 0
@@ -45,21 +48,24 @@ def test_run_experiment_trains_the_budget_evaluates_and_reads_back(synthetic_dat
 
     checkpoint = os.path.join(run, "checkpoints", "epoch-001.keras")
     written = os.path.getmtime(checkpoint)
-    assert experiment.run_experiment(model_config, train_config, synthetic_data, run) == record
+    assert experiment.run_experiment(model_config, train_config, data_config, synthetic_data,
+                                     run) == record
     assert os.path.getmtime(checkpoint) == written  # read back, not trained again
     with pytest.raises(FileExistsError, match="other configs"):
         experiment.run_experiment(model_config, dataclasses.replace(train_config, seed=1),
-                                  synthetic_data, run)
-    # A record written before TrainConfig had cache_examples reads back as its default (off).
-    older = dict(record, train={k: v for k, v in record["train"].items()
-                                if k != "cache_examples"})
+                                  data_config, synthetic_data, run)
+    # A record written before DataConfig (its fields in "train") and, older still, before
+    # cache_examples reads back as this version's, cache_examples its default (off).
+    older = {key: value for key, value in record.items() if key != "data_config"}
+    older["train"] = {**record["train"], **{k: v for k, v in record["data_config"].items()
+                                            if k != "cache_examples"}}
     with open(os.path.join(run, experiment.RECORD_FILE), "w") as f:
         json.dump(older, f)
-    assert experiment.run_experiment(model_config, train_config, synthetic_data, run) == older
-    with pytest.raises(FileExistsError, match="other configs"):
-        experiment.run_experiment(
-            model_config, dataclasses.replace(train_config, cache_examples=True),
-            synthetic_data, run)
+    assert experiment.run_experiment(model_config, train_config, data_config, synthetic_data,
+                                     run) == record
+    for other in (configs.DataConfig(cache_examples=True), configs.DataConfig(frac_3d=0.5)):
+        with pytest.raises(FileExistsError, match="other configs"):
+            experiment.run_experiment(model_config, train_config, other, synthetic_data, run)
 
 
 @pytest.mark.skipif(experiment.max_jobs() < 2, reason="needs 2 CPUs and Linux to pin to")
@@ -67,8 +73,9 @@ def test_experiments_side_by_side_train_on_one_cpu_each_in_order(synthetic_data,
     model_config = tiny_model_config()
     train_config = configs.TrainConfig(batch_size=4, epochs=1, steps_per_epoch=2,
                                        learning_rate=1e-3)
-    runs = [(model_config, dataclasses.replace(train_config, seed=seed), str(tmp_path / name))
-            for seed, name in ((3, "a"), (4, "b"))]
+    data_config = configs.DataConfig()
+    runs = [(model_config, dataclasses.replace(train_config, seed=seed), data_config,
+             str(tmp_path / name)) for seed, name in ((3, "a"), (4, "b"))]
     records = list(experiment.run_experiments(runs, synthetic_data, jobs=2))
 
     assert [record["train"]["seed"] for record in records] == [3, 4]
@@ -77,7 +84,7 @@ def test_experiments_side_by_side_train_on_one_cpu_each_in_order(synthetic_data,
     for record in records:
         assert np.isfinite(record["val"]["mpjpe_3d_cm"]) and record["params"] > 0
     assert list(experiment.run_experiments(runs, synthetic_data, jobs=1)) == records  # read back
-    clash = [runs[0], (model_config, train_config, runs[1][2])]  # seed 0 into b's folder
+    clash = [runs[0], (model_config, train_config, data_config, runs[1][3])]  # seed 0 into b's
     with pytest.raises(FileExistsError, match="other configs"):
         list(experiment.run_experiments(clash, synthetic_data, jobs=2))
 
@@ -88,13 +95,15 @@ def recorded(monkeypatch):
     monkeypatch.setitem(configs.PRESETS, "tiny", tiny_model_config())
     calls = []
 
-    def run_experiment(model_config, train_config, data_dir, run_dir, verbose=2):
-        calls.append({"model": model_config, "train": train_config, "run": run_dir})
+    def run_experiment(model_config, train_config, data_config, data_dir, run_dir, verbose=2):
+        calls.append({"model": model_config, "train": train_config, "data": data_config,
+                      "run": run_dir})
         error = float(len(calls))
         metrics = {"mpjpe_3d_cm": error, "mpjpe_2d_px": 10 * error, "pem_3d_cm": None,
                    "oks_ap_3d": None, "num_examples": 8}
         return {"model": dataclasses.asdict(model_config),
-                "train": dataclasses.asdict(train_config), "data": data_dir,
+                "train": dataclasses.asdict(train_config),
+                "data_config": dataclasses.asdict(data_config), "data": data_dir,
                 "params": 100 * len(calls), "train_seconds": 2.0, "val": metrics,
                 "test": dict(metrics, mpjpe_3d_cm=error + 0.5)}
 
@@ -120,7 +129,7 @@ def test_ablations_cli_trains_the_chosen_variants_under_one_budget(recorded, syn
     no_rgb, full = recorded  # Table 3's order, whatever the order of --variants
     assert [no_rgb["run"], full["run"]] == [str(runs / "no_rgb"), str(runs / "full")]
     assert no_rgb["model"] == dataclasses.replace(full["model"], use_rgb=False)
-    assert no_rgb["train"] == full["train"]
+    assert no_rgb["train"] == full["train"] and no_rgb["data"] == full["data"]
     assert (full["train"].epochs, full["train"].steps_per_epoch) == (2, 2)
     assert (full["train"].batch_size, full["train"].learning_rate) == (4, 1e-3)
     assert _table_rows(out / "ablations.md")[1:] == [
@@ -157,6 +166,7 @@ def test_ablations_change_only_their_row_of_table_3(recorded, synthetic_data, tm
     full = by_run["full"]
     assert by_run["lambda0"]["train"] == dataclasses.replace(full["train"], lambda_2d=0.0)
     assert full["train"].lambda_2d == 0.01
+    assert all(call["data"] == full["data"] for call in recorded)
     expected = {"pointnet": {"backbone": "pointnet"}, "pointnet2": {"backbone": "pointnet++"},
                 "no_rgb": {"use_rgb": False}, "no_depth": {"use_depth": False},
                 "no_rff": {"use_rff": False}, "lambda0": {}}
@@ -168,9 +178,10 @@ def test_sweep_cli_writes_the_grid_table_and_heatmap(recorded, synthetic_data, t
     cli.main(["sweep", *BUDGET, "--data", synthetic_data, "--lambdas", "0", "0.1",
               "--fracs-3d", "0.5", "--out", str(tmp_path)])
 
-    assert [(c["train"].lambda_2d, c["train"].frac_3d) for c in recorded] == [(0, 0.5), (0.1, 0.5)]
+    assert [(c["train"].lambda_2d, c["data"].frac_3d) for c in recorded] == [(0, 0.5), (0.1, 0.5)]
     assert recorded[0]["model"] == recorded[1]["model"]
     assert recorded[0]["train"] == dataclasses.replace(recorded[1]["train"], lambda_2d=0.0)
+    assert recorded[0]["data"] == recorded[1]["data"]
     rows = _table_rows(tmp_path / "sweep.md")
     assert rows[:3] == [["λ \\ 3D fraction", "0.5"], ["0", "1.00"], ["0.1", "2.00"]]
     assert [row[:3] for row in rows[4:]] == [["0", "0.5", "1.00"], ["0.1", "0.5", "2.00"]]
@@ -205,7 +216,8 @@ from hum3dil_tf.experiments import experiment
 if __name__ == "__main__":
     model = configs.ModelConfig.from_dict(json.loads(sys.argv[3]))
     train = configs.TrainConfig(batch_size=4, epochs=1, steps_per_epoch=100_000)
-    runs = [(model, train, sys.argv[2] + "/a"), (model, train, sys.argv[2] + "/b")]
+    data = configs.DataConfig()
+    runs = [(model, train, data, sys.argv[2] + "/a"), (model, train, data, sys.argv[2] + "/b")]
     list(experiment.run_experiments(runs, sys.argv[1], jobs=2))
 """
 
@@ -295,6 +307,14 @@ def test_jobs_reach_the_experiments(recorded, synthetic_data, tmp_path, monkeypa
     (["ablations", "--set", "seed=3"], "set it with --seed"),
     (["ablations", "--jobs", "0"], "integer >= 1"),
     (["sweep", "--jobs", "1000"], "--jobs: expected 1 to"),
+    (["sweep", "--lambdas", "0", "0.1", "--fracs-3d", "0", "0.5"],
+     "argument --lambdas 0 with --fracs-3d 0: lambda_2d: expected > 0 with frac_3d 0"),
+    (["ablations", "--frac-3d", "0", "--variants", "full,lambda0"],
+     "argument --variants lambda0 with --frac-3d 0: lambda_2d: expected > 0 with frac_3d 0"),
+    (["ablations", "--batch-size", "2", "--frac-3d", "0.1"],
+     "argument --frac-3d: frac_3d: expected at least 1 3D-labelled example"),
+    (["sweep", "--batch-size", "2", "--fracs-3d", "0.5", "0.1"],
+     "argument --lambdas 0 with --fracs-3d 0.1: frac_3d: expected at least 1 3D-labelled"),
 ])
 def test_bad_arguments_name_the_flag(argv, message, capsys):
     with pytest.raises(SystemExit):

@@ -29,7 +29,7 @@ from hum3dil_tf import training
 from hum3dil_tf.config import TrainConfig
 from hum3dil_tf.run import Run, RunError, load_model
 
-TRAIN_FIELDS = dict(batch_size=4, frac_3d=0.25, epochs=2, steps_per_epoch=2, learning_rate=1e-3,
+TRAIN_FIELDS = dict(batch_size=4, epochs=2, steps_per_epoch=2, learning_rate=1e-3,
                     seed=5)
 
 

@@ -13,7 +13,7 @@ import tensorflow as tf
 from conftest import tiny_model_config
 from hum3dil_tf import summary
 from hum3dil_tf.camera import CAMERA_KEYS, image_to_crop_px, project_into_image
-from hum3dil_tf.config import ModelConfig, TrainConfig, get_preset
+from hum3dil_tf.config import DataConfig, ModelConfig, TrainConfig, get_preset
 from hum3dil_tf.geometry import box_to_vehicle
 from hum3dil_tf.model import HUM3DIL, build_model, dummy_inputs
 from hum3dil_tf.rig import load_rig
@@ -213,7 +213,8 @@ def test_task_compile_refuses_a_loss_or_metrics_of_its_own(argument):
 
 
 def test_configs_round_trip_through_json():
-    for config in (TINY, get_preset("paper"), TrainConfig(lambda_2d=0.5, augment=True)):
+    for config in (TINY, get_preset("paper"), TrainConfig(lambda_2d=0.5),
+                   DataConfig(frac_3d=0.5, augment=True)):
         assert type(config).from_dict(json.loads(json.dumps(config.to_dict()))) == config
     with pytest.raises(ValueError, match="num_joints: not a field of ModelConfig"):
         ModelConfig.from_dict(dict(TINY.to_dict(), num_joints=14))

@@ -54,6 +54,8 @@ def test_shipped_files_are_all_there_and_small():
     assert "never trained on real sensor data" in card
     assert record["provenance"]["data"].startswith("python -m hum3dil_tf.data.synthetic")
     assert record["provenance"]["commit"] and "uncommitted" not in record["provenance"]["commit"]
+    # The recipe of this checkout is the one the shipped model was trained with.
+    assert pretrained.train_command("DATA", "RUN") == record["provenance"]["train"]
 
 
 def test_the_card_says_who_the_training_data_held():
@@ -132,6 +134,9 @@ def test_make_runs_the_whole_recipe(monkeypatch, tmp_path):
                                                  abs=1e-4)
     assert "--num 60 --seed 0" in record["provenance"]["data"]
     assert "--epochs 1 --steps-per-epoch 2" in record["provenance"]["train"]
+    assert record["provenance"]["train"].endswith("--cache-examples")  # DATA_CONFIG's
+    assert record["provenance"]["data_config"] == pretrained.DATA_CONFIG.to_dict()
+    assert Run(os.path.join(work, "run")).read_config()["data_config"]["cache_examples"]
     assert record["provenance"]["data_counts"]["test"]["examples"] == again["num_examples"]
     assert Run(os.path.join(work, "run")).read_history()
 

@@ -21,7 +21,7 @@ from hum3dil_tf.data import default_data
 from hum3dil_tf.config import TrainConfig
 from hum3dil_tf.run import Run, RunError
 
-TRAIN_FIELDS = dict(batch_size=4, frac_3d=0.25, epochs=2, steps_per_epoch=1, learning_rate=1e-3,
+TRAIN_FIELDS = dict(batch_size=4, epochs=2, steps_per_epoch=1, learning_rate=1e-3,
                     seed=5)
 # CLI flags of a run that would take seconds, should a check let it through.
 SHORT_RUN = ["--preset", "small", "--epochs", "1", "--steps-per-epoch", "1", "--batch-size", "4"]

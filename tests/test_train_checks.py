@@ -12,13 +12,13 @@ import pytest
 import train as train_cli
 from conftest import tiny_model_config
 from hum3dil_tf import schedules, training
-from hum3dil_tf.config import MAX_COUNT, TrainConfig
+from hum3dil_tf.config import MAX_COUNT, DataConfig, TrainConfig, check_batch_mix
 from hum3dil_tf.data import statistics
 from hum3dil_tf.run import Run, load_model
 from hum3dil_tf.task import MeanOrNaN
 
-TRAIN_FIELDS = dict(batch_size=4, frac_3d=0.25, epochs=1, steps_per_epoch=3, learning_rate=1e-3,
-                    seed=7, augment=True)
+TRAIN_FIELDS = dict(batch_size=4, epochs=1, steps_per_epoch=3, learning_rate=1e-3, seed=7)
+DATA_CONFIG = DataConfig(frac_3d=0.25, augment=True)
 
 
 def _train_cli_error(argv, capsys):
@@ -42,14 +42,17 @@ def _train_cli_error(argv, capsys):
 ])
 def test_a_batch_share_that_rounds_to_nothing_is_refused(batch_size, frac_3d, message):
     with pytest.raises(ValueError, match="^frac_3d: ") as error:
-        TrainConfig(batch_size=batch_size, frac_3d=frac_3d)
+        check_batch_mix(TrainConfig(batch_size=batch_size), DataConfig(frac_3d=frac_3d))
     assert message in str(error.value)
+    with pytest.raises(ValueError, match="^frac_3d: "):  # before anything is written
+        training.train(tiny_model_config(), TrainConfig(batch_size=batch_size), "no-data",
+                       "no-run", data_config=DataConfig(frac_3d=frac_3d))
 
 
 @pytest.mark.parametrize("batch_size, frac_3d", [(1, 0.0), (1, 1.0), (2, 0.25), (4, 0.75),
                                                  (16, 0.25), (16, 1 / 32)])
 def test_every_batch_share_that_holds_an_example_is_accepted(batch_size, frac_3d):
-    TrainConfig(batch_size=batch_size, frac_3d=frac_3d)
+    check_batch_mix(TrainConfig(batch_size=batch_size), DataConfig(frac_3d=frac_3d))
 
 
 def test_train_cli_names_both_flags_of_a_share_that_rounds_to_nothing(capsys):
@@ -62,7 +65,7 @@ def test_train_cli_names_both_flags_of_a_share_that_rounds_to_nothing(capsys):
 def test_no_3d_share_needs_the_2d_loss(capsys):
     line = _train_cli_error(["--frac-3d", "0", "--lambda", "0"], capsys)
     assert "argument --lambda: lambda_2d: expected > 0 with frac_3d 0, got 0" in line
-    TrainConfig(frac_3d=0, lambda_2d=0.01)
+    check_batch_mix(TrainConfig(lambda_2d=0.01), DataConfig(frac_3d=0))
 
 
 @pytest.mark.parametrize("flag", ["--epochs", "--steps-per-epoch", "--warmup-steps"])
@@ -142,8 +145,9 @@ def test_frac_3d_0_trains_from_the_box_centre_without_3d_labels(two_d_only_data,
         statistics.mean_pose_box_m(two_d_only_data, "train")
 
     run = tmp_path / "run"
-    config = TrainConfig(**dict(TRAIN_FIELDS, frac_3d=0.0, steps_per_epoch=2))
-    [row] = training.train(tiny_model_config(), config, two_d_only_data, str(run), verbose=0)
+    config = TrainConfig(**dict(TRAIN_FIELDS, steps_per_epoch=2))
+    [row] = training.train(tiny_model_config(), config, two_d_only_data, str(run),
+                           data_config=DataConfig(frac_3d=0.0, augment=True), verbose=0)
     assert ("/train: joints [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13] have no 3D label; "
             "the untrained model predicts them at the box centre") in capsys.readouterr().out
     # No 3D joint in training: its MPJPE is NaN, not 0; val has 3D labels.
@@ -157,7 +161,7 @@ def test_frac_3d_0_trains_from_the_box_centre_without_3d_labels(two_d_only_data,
 
 def _graph_run(data, path):
     return training.train(tiny_model_config(), TrainConfig(**TRAIN_FIELDS), data, path,
-                          verbose=0)
+                          data_config=DATA_CONFIG, verbose=0)
 
 
 def test_identical_runs_log_the_same_history(synthetic_data, tmp_path):

@@ -15,17 +15,25 @@ import train as train_cli
 import train_process
 from conftest import tiny_model_config
 from hum3dil_tf import training
-from hum3dil_tf.config import TrainConfig, get_preset
+from hum3dil_tf.config import DataConfig, TrainConfig, get_preset
 from hum3dil_tf.data import pipeline, schema, statistics
 from hum3dil_tf.model import build_model
 from hum3dil_tf.run import Run, RunError, load_model
 from hum3dil_tf.task import compile_for_training
 
+DATA_CONFIG = DataConfig(frac_3d=0.25, augment=True)
+
+
 def _train_config(**overrides):
-    fields = dict(batch_size=4, frac_3d=0.25, epochs=2, steps_per_epoch=3, learning_rate=1e-3,
-                  seed=7, augment=True)
+    fields = dict(batch_size=4, epochs=2, steps_per_epoch=3, learning_rate=1e-3, seed=7)
     fields.update(overrides)
     return TrainConfig(**fields)
+
+
+def _train(model_config, train_config, data, run, data_config=DATA_CONFIG, **options):
+    """training.train, with the data settings of this module's runs unless told."""
+    return training.train(model_config, train_config, data, run, data_config=data_config,
+                          **options)
 
 
 def _weights(path):
@@ -37,8 +45,7 @@ def graph_run(synthetic_data, tmp_path_factory):
     """An uninterrupted run of _train_config() with graph-mode steps, as users train
     (tests/test_faults.py resumes eager runs): (run folder, history rows)."""
     whole = str(tmp_path_factory.mktemp("graph_run") / "whole")
-    return whole, training.train(tiny_model_config(), _train_config(), synthetic_data, whole,
-                                 verbose=0)
+    return whole, _train(tiny_model_config(), _train_config(), synthetic_data, whole, verbose=0)
 
 
 def _killed_before_last_checkpoint(run, copy):
@@ -71,10 +78,14 @@ def test_run_folder_layout_and_resume_matches_uninterrupted(synthetic_data, grap
                                atol=1e-6)
 
     parts = _killed_before_last_checkpoint(whole, tmp_path / "parts")
+    # Written as runs were before DataConfig: it resumes all the same, and is written again
+    # in this version's layout.
+    current = _written_before_the_data_config(Run(parts))
     with pytest.raises(FileExistsError, match="--resume"):
-        training.train(config, _train_config(), synthetic_data, parts, verbose=0)
-    training.train(config, _train_config(), synthetic_data, parts, resume=True, verbose=0)
+        _train(config, _train_config(), synthetic_data, parts, verbose=0)
+    _train(config, _train_config(), synthetic_data, parts, resume=True, verbose=0)
     assert [row["epoch"] for row in Run(parts).read_history()] == [0, 1]
+    assert json.loads(open(os.path.join(parts, "config.json")).read()) == current
 
     resumed = _weights(os.path.join(parts, "checkpoints", "epoch-002.keras"))
     uninterrupted = _weights(os.path.join(whole, "checkpoints", "epoch-002.keras"))
@@ -86,51 +97,82 @@ def test_run_folder_layout_and_resume_matches_uninterrupted(synthetic_data, grap
 
 def test_resume_needs_a_run_and_the_same_settings(synthetic_data, tmp_path, eager_steps):
     with pytest.raises(RunError, match="not a training run folder"):
-        training.train(tiny_model_config(), _train_config(), synthetic_data,
-                       str(tmp_path / "empty"), resume=True, verbose=0)
+        _train(tiny_model_config(), _train_config(), synthetic_data, str(tmp_path / "empty"),
+               resume=True, verbose=0)
     run = str(tmp_path / "run")
-    training.train(tiny_model_config(), _train_config(epochs=1), synthetic_data, run, verbose=0)
+    _train(tiny_model_config(), _train_config(epochs=1), synthetic_data, run, verbose=0)
     config_json = (tmp_path / "run" / "config.json").read_bytes()
     other_data = tmp_path / "other_data"
     other_data.symlink_to(synthetic_data)
-    for model_config, train_config, data, field in (
-            (tiny_model_config(embed_dim=32), _train_config(), synthetic_data,
+    for model_config, train_config, data_config, data, field in (
+            (tiny_model_config(embed_dim=32), _train_config(), DATA_CONFIG, synthetic_data,
              "model.embed_dim 32 (the run's: 16)"),
-            (tiny_model_config(), _train_config(learning_rate=2e-3), synthetic_data,
-             "train.learning_rate 0.002 (the run's: 0.001)"),
-            (tiny_model_config(), _train_config(batch_size=8), synthetic_data,
+            (tiny_model_config(), _train_config(learning_rate=2e-3), DATA_CONFIG,
+             synthetic_data, "train.learning_rate 0.002 (the run's: 0.001)"),
+            (tiny_model_config(), _train_config(batch_size=8), DATA_CONFIG, synthetic_data,
              "train.batch_size 8 (the run's: 4)"),
-            (tiny_model_config(), _train_config(), str(other_data), "data ")):
+            (tiny_model_config(), _train_config(), DataConfig(frac_3d=0.5, augment=True),
+             synthetic_data, "data_config.frac_3d 0.5 (the run's: 0.25)"),
+            (tiny_model_config(), _train_config(), DataConfig(frac_3d=0.25), synthetic_data,
+             "data_config.augment False (the run's: True)"),
+            (tiny_model_config(), _train_config(), DATA_CONFIG, str(other_data), "data ")):
         with pytest.raises(RunError, match="differ from its config.json") as error:
-            training.train(model_config, train_config, data, run, resume=True, verbose=0)
+            _train(model_config, train_config, data, run, data_config=data_config,
+                   resume=True, verbose=0)
         assert field in str(error.value)
         # A failed resume writes nothing.
         assert (tmp_path / "run" / "config.json").read_bytes() == config_json
     with pytest.raises(FileExistsError, match="--resume"):
-        training.train(tiny_model_config(), _train_config(), synthetic_data, run, verbose=0)
+        _train(tiny_model_config(), _train_config(), synthetic_data, run, verbose=0)
 
 
 def test_a_run_written_before_the_schedule_fields_resumes_with_their_defaults(tmp_path):
     run = Run(str(tmp_path / "run"))
-    config = Run.config(tiny_model_config(), _train_config(), "data", "default")
+    config = Run.config(tiny_model_config(), _train_config(), DATA_CONFIG, "data", "default")
     older = dict(config, train={name: value for name, value in config["train"].items()
-                                if name not in ("lr_schedule", "warmup_steps",
-                                                "cache_examples")})
+                                if name not in ("lr_schedule", "warmup_steps")},
+                 data_config={name: value for name, value in config["data_config"].items()
+                              if name != "cache_examples"})
     run.write_config(older)
     run.check_resume(config)
     with pytest.raises(RunError, match=r"train.warmup_steps 5 \(the run's: 0\)"):
-        run.check_resume(Run.config(tiny_model_config(), _train_config(warmup_steps=5), "data",
-                                    "default"))
+        run.check_resume(Run.config(tiny_model_config(), _train_config(warmup_steps=5),
+                                    DATA_CONFIG, "data", "default"))
+
+
+def _written_before_the_data_config(run):
+    """Rewrites run's config.json as runs were written before DataConfig: the data settings
+    in "train" (and, older still, without cache_examples); returns the config it held."""
+    config = run.read_config()
+    older = {key: value for key, value in config.items() if key != "data_config"}
+    older["train"] = {**config["train"], **{name: value for name, value
+                                            in config["data_config"].items()
+                                            if name != "cache_examples"}}
+    run.write_config(older)
+    return config
+
+
+def test_a_run_written_before_the_data_config_reads_as_one(tmp_path):
+    run = Run(str(tmp_path / "run"))
+    config = Run.config(tiny_model_config(), _train_config(), DATA_CONFIG, "data", "default")
+    run.write_config(config)
+    assert _written_before_the_data_config(run) == config
+    assert "data_config" not in json.loads((tmp_path / "run" / "config.json").read_text())
+    assert run.read_config() == config
+    run.check_resume(config)
+    with pytest.raises(RunError, match=r"data_config.frac_3d 0.5 \(the run's: 0.25\)"):
+        run.check_resume(Run.config(tiny_model_config(), _train_config(),
+                                    DataConfig(frac_3d=0.5, augment=True), "data", "default"))
 
 
 def test_more_epochs_continue_a_run_but_one_whose_cosine_schedule_has_ended(tmp_path):
     for schedule in ("exponential", "cosine"):
         run = Run(str(tmp_path / schedule))
         run.write_config(Run.config(tiny_model_config(),
-                                    _train_config(epochs=1, lr_schedule=schedule), "data",
-                                    "default"))
+                                    _train_config(epochs=1, lr_schedule=schedule), DATA_CONFIG,
+                                    "data", "default"))
         longer = Run.config(tiny_model_config(), _train_config(epochs=3, lr_schedule=schedule),
-                            "data", "default")
+                            DATA_CONFIG, "data", "default")
         if schedule == "cosine":
             with pytest.raises(RunError, match=r"train.epochs 3 \(the run's: 1\)"):
                 run.check_resume(longer)
@@ -140,9 +182,9 @@ def test_more_epochs_continue_a_run_but_one_whose_cosine_schedule_has_ended(tmp_
 
 def test_a_run_with_the_example_cache_decodes_once_and_trains(synthetic_data, tmp_path,
                                                               capsys):
-    rows = training.train(tiny_model_config(), _train_config(cache_examples=True),
-                          synthetic_data, str(tmp_path / "run"), verbose=0)
-    train_count, _ = training.check_data(synthetic_data, _train_config())
+    rows = _train(tiny_model_config(), _train_config(), synthetic_data, str(tmp_path / "run"),
+                  data_config=DataConfig(cache_examples=True), verbose=0)
+    train_count, _ = training.check_data(synthetic_data, 4, DATA_CONFIG)
     held = [line for line in capsys.readouterr().out.splitlines() if line.startswith("held")]
     assert len(held) == 1  # the first epoch decodes, the second reads the cache
     assert held[0].startswith(f"held {train_count.read} decoded examples in memory")
@@ -154,16 +196,16 @@ def test_data_is_counted_once_and_checked_before_training(synthetic_data, tmp_pa
     data = tmp_path / "data"
     shutil.copytree(synthetic_data, data)
     (data / "train" / "train-random.tfrecord").write_bytes(np.random.default_rng(0).bytes(5000))
-    train_count, val_count = training.check_data(str(data), _train_config())
+    train_count, val_count = training.check_data(str(data), 4, DATA_CONFIG)
     assert train_count.damaged_shards == ("train-random.tfrecord",) and val_count.complete
     assert "damaged shards end early: train-random.tfrecord" in capsys.readouterr().out
     with pytest.raises(schema.DatasetError, match="train: not every declared record was read"):
-        training.check_data(str(data), _train_config(), strict=True)
+        training.check_data(str(data), 4, DATA_CONFIG, strict=True)
     for shard in (data / "train").glob("train-0*"):  # only the damaged shard is left
         shard.unlink()
     with pytest.raises(schema.DatasetError, match="no readable 3D-labelled example, but "
                                                   "frac_3d 0.25 puts 1 in every batch of 4"):
-        training.check_data(str(data), _train_config())
+        training.check_data(str(data), 4, DATA_CONFIG)
 
 
 @pytest.mark.parametrize("flags, message", [
@@ -200,14 +242,15 @@ def test_train_cli_names_a_bad_flag(flags, message, capsys):
 
 def test_train_cli_flags_take_the_config_defaults_and_one_seed():
     parser = train_cli.make_parser()
-    _, model_config, train_config = train_cli.parse_args(parser, [])
-    assert (model_config, train_config) == (get_preset("paper"), TrainConfig())
-    _, model_config, train_config = train_cli.parse_args(
+    _, *configs = train_cli.parse_args(parser, [])
+    assert configs == [get_preset("paper"), TrainConfig(), DataConfig()]
+    _, model_config, train_config, data_config = train_cli.parse_args(
         parser, ["--seed", "3", "--lambda", "0.5", "--augment", "--point-buckets", "0",
-                 "--cache-examples"])
+                 "--cache-examples", "--frac-3d", "0.5"])
     assert model_config == dataclasses.replace(get_preset("paper"), seed=3)
-    assert train_config == TrainConfig(seed=3, lambda_2d=0.5, augment=True, point_buckets=0,
-                                       cache_examples=True)
+    assert train_config == TrainConfig(seed=3, lambda_2d=0.5)
+    assert data_config == DataConfig(frac_3d=0.5, point_buckets=0, augment=True,
+                                     cache_examples=True)
 
 
 def test_train_cli_reports_data_and_generation_errors_in_one_line(tmp_path, capsys,
@@ -290,7 +333,7 @@ def test_two_workers_resume_a_run_as_one_process_continues_it(synthetic_data, gr
     fields = dataclasses.asdict(_train_config())
     chief, other = (result["history"] for result in train_process.train_in_processes(
         tmp_path, environs, 0, fields, synthetic_data, run, resume=True,
-        strategy_name="multi_worker"))
+        strategy_name="multi_worker", data_fields=dataclasses.asdict(DATA_CONFIG)))
 
     history = Run(run).read_history()
     assert [row["epoch"] for row in history] == [0, 1]

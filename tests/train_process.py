@@ -42,8 +42,9 @@ def log_to(log_path):
 
 
 def train(log_path, result_path, environ, logical_cpus, train_fields, data, run,
-          resume=False, strategy_name="default"):
-    """Trains (or resumes) run with the tiny model config in this process and writes to
+          resume=False, strategy_name="default", data_fields=None):
+    """Trains (or resumes) run with the tiny model config, TrainConfig(**train_fields) and
+    DataConfig(**data_fields) (default: DataConfig()) in this process and writes to
     result_path as JSON {"history": its rows, "replicas": the replicas of a MirroredStrategy
     here (for strategy_name "mirrored", else null)}; stdout and stderr go to log_path.
     environ: variables to set first (TF_CONFIG, TMPDIR); logical_cpus > 0: the CPU split into
@@ -55,7 +56,7 @@ def train(log_path, result_path, environ, logical_cpus, train_fields, data, run,
 
     from conftest import tiny_model_config
     from hum3dil_tf import training
-    from hum3dil_tf.config import TrainConfig
+    from hum3dil_tf.config import DataConfig, TrainConfig
 
     if logical_cpus:
         cpu = tf.config.list_physical_devices("CPU")[0]
@@ -65,19 +66,20 @@ def train(log_path, result_path, environ, logical_cpus, train_fields, data, run,
     if strategy_name == "mirrored":  # the strategy that train makes of the same devices
         replicas = training.make_strategy(strategy_name).num_replicas_in_sync
     history = training.train(tiny_model_config(), TrainConfig(**train_fields), data, run,
-                             resume=resume, strategy_name=strategy_name, verbose=0)
+                             data_config=DataConfig(**(data_fields or {})), resume=resume,
+                             strategy_name=strategy_name, verbose=0)
     with open(result_path, "w") as result:
         json.dump({"history": history, "replicas": replicas}, result)
 
 
 def train_in_processes(tmp_path, environs, logical_cpus, train_fields, data, run,
-                       resume=False, strategy_name="default", timeout_s=900):
+                       resume=False, strategy_name="default", timeout_s=900, data_fields=None):
     """Runs `train` in one new process per environ at once; returns each one's result
     ({"history", "replicas"}). A process that fails fails the test with the end of its log."""
     paths = [(tmp_path / f"train-{index}.log", tmp_path / f"train-{index}.json")
              for index in range(len(environs))]
     processes = [start(train, str(log), str(result), environ, logical_cpus, train_fields,
-                       data, run, resume, strategy_name)
+                       data, run, resume, strategy_name, data_fields)
                  for (log, result), environ in zip(paths, environs)]
     wait(processes, timeout_s, f"training with strategy {strategy_name}")
     for process, (log, _) in zip(processes, paths):

@@ -31,14 +31,14 @@ import functools
 
 import tensorflow as tf
 
-from hum3dil_tf.config import TrainConfig, num_3d_per_batch
+from hum3dil_tf.config import DataConfig, num_3d_per_batch
 from hum3dil_tf.data import batching, decoding, records
 from hum3dil_tf.data.augment import augment_example
 
 
 
 
-def train_dataset(root, split, config, batch_size, *, frac_3d=TrainConfig.frac_3d,
+def train_dataset(root, split, config, batch_size, *, frac_3d=DataConfig.frac_3d,
                   point_buckets=0, augment=False, seed=None, shuffle_buffer=1024, cache=None):
     """Endless training batches (x, y) of split `split` of the dataset folder `root`, each
     with exactly round(frac_3d * batch_size) 3D-labelled examples (module docstring).

@@ -28,7 +28,8 @@ from hum3dil_tf.experiments import ablations, experiment, sweep  # noqa: E402
 DEFAULT_OUT = os.path.join("docs", "experiments")
 DEFAULT_RUNS = os.path.join(DEFAULT_RUNS_DIR, "experiments")
 DEFAULT_STEPS = 500
-# The training flags the experiments take (cli.TRAIN_FLAGS); the others keep their defaults.
+# The training flags the experiments take (cli.TRAIN_FLAGS, cli.DATA_FLAGS); the others keep
+# their defaults.
 COMMON_FLAGS = cli.train_flags(
     "epochs", "batch_size", "learning_rate", "lr_decay_rate", "lr_schedule", "warmup_steps",
     "seed", "augment", "cache_examples",
@@ -86,7 +87,8 @@ def _override(text):
 
 
 def parse_args(argv=None):
-    """(args, TrainConfig of the flags; its steps_per_epoch is set from the budget later)."""
+    """(args, TrainConfig of the flags (its steps_per_epoch is set from the budget later),
+    DataConfig of the flags)."""
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--preset", choices=sorted(configs.PRESETS), default="small")
     common.add_argument("--data", help=f"dataset folder (default: {default_data.DEFAULT_DATA_DIR}, "
@@ -97,7 +99,8 @@ def parse_args(argv=None):
     budget.add_argument("--minutes-per-variant", type=float,
                         help="training minutes of each variant or grid cell, converted into "
                              "steps by timing the full model")
-    cli.add_config_flags(common, configs.TrainConfig, COMMON_FLAGS)
+    for config_class in (configs.TrainConfig, configs.DataConfig):
+        cli.add_config_flags(common, config_class, COMMON_FLAGS)
     common.set_defaults(epochs=1)  # an experiment's budget is its steps (--steps)
     common.add_argument("--set", dest="overrides", type=_override, action="append", default=[],
                         metavar="FIELD=VALUE",
@@ -120,16 +123,19 @@ def parse_args(argv=None):
                                    help="the Table 3 variants beside the paper's numbers")
     ablation.add_argument("--variants", type=_names, default=list(ablations.VARIANTS),
                           help=f"comma-separated subset of {','.join(ablations.VARIANTS)}")
-    cli.add_config_flags(ablation, configs.TrainConfig, ABLATION_FLAGS)
+    for config_class in (configs.TrainConfig, configs.DataConfig):
+        cli.add_config_flags(ablation, config_class, ABLATION_FLAGS)
     grid = commands.add_parser("sweep", parents=[common],
                                help="val error over λ x the 3D fraction of each batch")
     grid.add_argument("--lambdas", type=_non_negative, nargs="+", default=[0.0, 0.01, 0.1])
     grid.add_argument("--fracs-3d", type=_fraction, nargs="+", default=[0.25, 0.5])
-    grid.set_defaults(**{field: getattr(configs.TrainConfig, field)
-                         for field in ABLATION_FLAGS})  # for timing the full model
+    grid.set_defaults(lambda_2d=configs.TrainConfig.lambda_2d,  # for timing the full model
+                      frac_3d=configs.DataConfig.frac_3d)
     args = parser.parse_args(argv)
-    train_config = cli.config_from_flags(parser, configs.TrainConfig, args,
-                                         {**COMMON_FLAGS, **ABLATION_FLAGS})
+    flags = {**COMMON_FLAGS, **ABLATION_FLAGS}
+    train_config = cli.config_from_flags(parser, configs.TrainConfig, args, flags)
+    data_config = cli.config_from_flags(parser, configs.DataConfig, args, flags)
+    _check_mixes(parser, args, train_config, data_config, flags)
     if args.steps is None and args.minutes_per_variant is None:
         args.steps = DEFAULT_STEPS
     if args.steps is not None and (args.steps < args.epochs or args.steps % args.epochs):
@@ -140,14 +146,36 @@ def parse_args(argv=None):
                      f"may use; more than 1 only on Linux), got {args.jobs}")
     if args.minutes_per_variant is not None and args.minutes_per_variant <= 0:
         parser.error(f"--minutes-per-variant: expected > 0, got {args.minutes_per_variant}")
-    return args, train_config
+    return args, train_config, data_config
 
 
-def _steps(args, model_config, train_config, data_dir):
+def _check_mixes(parser, args, train_config, data_config, flags):
+    """Ends the CLI naming the flags of the settings, or of a variant or grid cell, whose λ,
+    batch size and 3D fraction cannot train together (config.check_batch_mix), before any
+    trains."""
+    if args.command == "sweep":
+        mixes = [(f"--lambdas {lambda_2d:g} with --fracs-3d {frac_3d:g}",
+                  dataclasses.replace(train_config, lambda_2d=lambda_2d),
+                  dataclasses.replace(data_config, frac_3d=frac_3d))
+                 for lambda_2d in args.lambdas for frac_3d in args.fracs_3d]
+    else:
+        with cli.flag_errors(parser, flags):
+            configs.check_batch_mix(train_config, data_config)
+        mixes = [(f"--variants {name} with --frac-3d {data_config.frac_3d:g}",
+                  dataclasses.replace(train_config, **ablations.VARIANTS[name].train_changes),
+                  data_config) for name in args.variants]
+    for flags, mix_train_config, mix_data_config in mixes:
+        try:
+            configs.check_batch_mix(mix_train_config, mix_data_config)
+        except ValueError as error:
+            parser.error(f"argument {flags}: {error}")
+
+
+def _steps(args, model_config, train_config, data_config, data_dir):
     """Training steps per variant: --steps, or --minutes-per-variant of the full model."""
     if args.minutes_per_variant is None:
         return args.steps
-    seconds = experiment.seconds_per_step(model_config, train_config, data_dir)
+    seconds = experiment.seconds_per_step(model_config, train_config, data_config, data_dir)
     steps = int(args.minutes_per_variant * 60 / seconds) // args.epochs * args.epochs
     steps = max(steps, args.epochs)
     print(f"{args.minutes_per_variant:g} min per variant: {steps} steps of the full model "
@@ -156,7 +184,7 @@ def _steps(args, model_config, train_config, data_dir):
 
 
 def main(argv=None):
-    args, train_config = parse_args(argv)
+    args, train_config, data_config = parse_args(argv)
     try:
         model_config = dataclasses.replace(configs.get_preset(args.preset),
                                            **dict(args.overrides)).seeded_from(train_config)
@@ -166,16 +194,16 @@ def main(argv=None):
     try:
         data_dir = args.data or default_data.ensure_default_data(seed=args.seed)
         schema.read_dataset_info(data_dir)
-        steps = _steps(args, model_config, train_config, data_dir)
+        steps = _steps(args, model_config, train_config, data_config, data_dir)
         train_config = dataclasses.replace(train_config, steps_per_epoch=steps // args.epochs)
         if args.command == "ablations":
-            results = ablations.run_ablations(model_config, train_config, data_dir, runs,
-                                              args.variants, args.jobs)
+            results = ablations.run_ablations(model_config, train_config, data_config, data_dir,
+                                              runs, args.variants, args.jobs)
             paths = ablations.write_ablations(args.out, results, data_dir, args.preset)
             print(ablations.ablation_table(results))
         else:
-            results = sweep.run_sweep(model_config, train_config, data_dir, runs, args.lambdas,
-                                      args.fracs_3d, args.jobs)
+            results = sweep.run_sweep(model_config, train_config, data_config, data_dir, runs,
+                                      args.lambdas, args.fracs_3d, args.jobs)
             paths = sweep.write_sweep(args.out, results, data_dir, args.preset)
     except (EvaluationError, schema.DatasetError, RunError, FileNotFoundError,
             FileExistsError) as error:

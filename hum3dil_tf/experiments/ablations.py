@@ -1,7 +1,7 @@
 """The paper's Table 3: the full model and its ablations, trained under one budget.
 
-Every variant starts from the same ModelConfig and TrainConfig (steps, batch, learning rate,
-seed, 3D fraction) and changes only what its row of Table 3 names. The paper's numbers are
+Every variant starts from the same ModelConfig, TrainConfig (steps, batch, learning rate, seed)
+and DataConfig (3D fraction) and changes only what its row of Table 3 names. The paper's numbers are
 WOD validation MPJPE (docs/conventions.md); ours are on the val and test splits of our data.
 """
 
@@ -39,8 +39,8 @@ VARIANTS = {
 }
 
 
-def run_ablations(model_config, train_config, data_dir, runs_dir, names=tuple(VARIANTS),
-                  jobs=1, verbose=2):
+def run_ablations(model_config, train_config, data_config, data_dir, runs_dir,
+                  names=tuple(VARIANTS), jobs=1, verbose=2):
     """Trains and evaluates the variants `names` (keys of VARIANTS), in Table 3's order.
 
     Each variant trains into runs_dir/<name>, `jobs` at once (experiment.run_experiments).
@@ -53,14 +53,14 @@ def run_ablations(model_config, train_config, data_dir, runs_dir, names=tuple(VA
     chosen = [n for n in VARIANTS if n in names]
     experiments = [(dataclasses.replace(model_config, **VARIANTS[name].model_changes),
                     dataclasses.replace(train_config, **VARIANTS[name].train_changes),
-                    os.path.join(runs_dir, name)) for name in chosen]
+                    data_config, os.path.join(runs_dir, name)) for name in chosen]
     rows = []
-    for name, (_, _, run_dir), record in zip(
+    for name, (*_, run_dir), record in zip(
             chosen, experiments, run_experiments(experiments, data_dir, jobs, verbose)):
         rows.append(dict(record, variant=name, val_curve=val_curve(Run(run_dir), train_config)))
         print(f"{name}: {_summary_line(record)}")
-    budget = (f"{describe_budget(train_config)}, λ = {train_config.lambda_2d:g} (0 in the "
-              f"λ = 0 row), {train_config.frac_3d:g} of each batch with 3D labels")
+    budget = (f"{describe_budget(train_config, data_config)}, λ = {train_config.lambda_2d:g} "
+              f"(0 in the λ = 0 row), {data_config.frac_3d:g} of each batch with 3D labels")
     return {"rows": rows, "mean_pose": mean_pose_record(model_config, data_dir),
             "budget": budget}
 

@@ -24,11 +24,12 @@ import time
 import keras
 
 from hum3dil_tf import devices, evaluation, training
-from hum3dil_tf.data import batching, pipeline
+from hum3dil_tf.config import check_batch_mix
+from hum3dil_tf.data import batching
 from hum3dil_tf.json_file import write_json
 from hum3dil_tf.model import build_model
 from hum3dil_tf.quiet import quiet_worker
-from hum3dil_tf.run import ADDED_TRAIN_FIELDS, Run
+from hum3dil_tf.run import Run, with_current_sections
 from hum3dil_tf.task import compile_for_training
 
 RECORD_FILE = "experiment.json"
@@ -37,38 +38,40 @@ METRIC_KEYS = ("mpjpe_3d_cm", "mpjpe_2d_px", "pem_3d_cm", "oks_ap_3d", "num_exam
 WARMUP_STEPS = 5
 
 
-def _configs(model_config, train_config, data_dir):
+def _configs(model_config, train_config, data_config, data_dir):
     """The part of a record that identifies the experiment, as JSON would read it back."""
     return {"model": model_config.to_dict(), "train": train_config.to_dict(),
-            "data": os.path.abspath(data_dir)}
+            "data_config": data_config.to_dict(), "data": os.path.abspath(data_dir)}
 
 
-def run_experiment(model_config, train_config, data_dir, run_dir, verbose=2):
+def run_experiment(model_config, train_config, data_config, data_dir, run_dir, verbose=2):
     """Trains one experiment into run_dir (or reads it back) and returns its record.
 
-    Record: {"model": ModelConfig fields, "train": TrainConfig fields, "data": absolute path,
-    "params": int, "train_seconds": wall time of training.train (steps and per-epoch
-    validation), "train_cpus": the CPUs the training process could run on, "val" and "test":
-    {METRIC_KEYS: value or None}}.
+    Record: {"model": ModelConfig fields, "train": TrainConfig fields, "data_config":
+    DataConfig fields, "data": absolute path, "params": int, "train_seconds": wall time of
+    training.train (steps and per-epoch validation), "train_cpus": the CPUs the training
+    process could run on, "val" and "test": {METRIC_KEYS: value or None}}.
+    A record written before DataConfig (its fields in "train") reads as this version's
+    (run.with_current_sections).
     Raises FileExistsError when run_dir holds another experiment, RunError when it holds an
     unfinished run with other settings.
     """
-    configs = _configs(model_config, train_config, data_dir)
+    configs = _configs(model_config, train_config, data_config, data_dir)
     path = os.path.join(run_dir, RECORD_FILE)
     if os.path.exists(path):
         with open(path) as f:
             record = json.load(f)
+        if isinstance(record, dict):
+            record = with_current_sections(record)
         stored = {key: record.get(key) for key in configs}
-        if isinstance(stored["train"], dict):  # a record written before a field was added
-            stored["train"] = {**ADDED_TRAIN_FIELDS, **stored["train"]}
         if stored != configs:
             raise FileExistsError(f"{path}: holds an experiment with other configs or data; "
                                   "choose another --runs folder")
         return record
     start = time.perf_counter()
     run = Run(run_dir)
-    training.train(model_config, train_config, data_dir, run_dir, resume=run.exists(),
-                   verbose=verbose)
+    training.train(model_config, train_config, data_dir, run_dir, data_config=data_config,
+                   resume=run.exists(), verbose=verbose)
     train_seconds = time.perf_counter() - start
     _, model = run.last_checkpoint(task=False)
     record = dict(configs, params=model.count_params(), train_seconds=train_seconds,
@@ -81,7 +84,9 @@ def run_experiment(model_config, train_config, data_dir, run_dir, verbose=2):
 
 
 def run_experiments(experiments, data_dir, jobs=1, verbose=2):
-    """Yields the record of each (model_config, train_config, run_dir) of `experiments`, in order.
+    """Yields the record of each (model_config, train_config, data_config, run_dir) of
+    `experiments`, in order. ValueError naming the field, before any trains, when one's
+    train_config and data_config cannot train together (config.check_batch_mix).
 
     jobs == 1 trains them one after another in this process. jobs > 1 trains up to `jobs` at
     once in their own processes, process k pinned to every jobs-th CPU of this process from
@@ -90,9 +95,15 @@ def run_experiments(experiments, data_dir, jobs=1, verbose=2):
     An error of one experiment is raised once the experiments already started have ended; those
     not started are cancelled (their folders stay as they were, a rerun resumes them).
     """
+    for _, train_config, data_config, run_dir in experiments:
+        try:
+            check_batch_mix(train_config, data_config)
+        except ValueError as error:
+            raise ValueError(f"{error} (in {run_dir})") from None
     if jobs == 1:
-        for model_config, train_config, run_dir in experiments:
-            yield run_experiment(model_config, train_config, data_dir, run_dir, verbose)
+        for model_config, train_config, data_config, run_dir in experiments:
+            yield run_experiment(model_config, train_config, data_config, data_dir, run_dir,
+                                 verbose)
         return
     if not 1 < jobs <= max_jobs():
         raise ValueError(f"jobs: expected 1 to {max_jobs()}, got {jobs}")
@@ -104,9 +115,9 @@ def run_experiments(experiments, data_dir, jobs=1, verbose=2):
         shares.put(cpus[k::jobs])
     with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=context, initializer=_start,
                                                 initargs=(shares, os.getpid())) as executor:
-        futures = [executor.submit(run_experiment, model_config, train_config, data_dir,
-                                   run_dir, 0)
-                   for model_config, train_config, run_dir in experiments]
+        futures = [executor.submit(run_experiment, model_config, train_config, data_config,
+                                   data_dir, run_dir, 0)
+                   for model_config, train_config, data_config, run_dir in experiments]
         try:
             for future in futures:
                 yield future.result()
@@ -163,27 +174,26 @@ def mean_pose_record(model_config, data_dir):
     return record
 
 
-def seconds_per_step(model_config, train_config, data_dir, timed_steps=20):
+def seconds_per_step(model_config, train_config, data_config, data_dir, timed_steps=20):
     """Wall seconds of one training step of model_config on this machine.
 
     Times `timed_steps` steps of model.fit after WARMUP_STEPS steps that trace the graph.
     """
     keras.utils.set_random_seed(train_config.seed)
     task = compile_for_training(build_model(model_config), train_config, timed_steps)
-    dataset = pipeline.train_dataset(
-        data_dir, "train", model_config, train_config.batch_size,
-        frac_3d=train_config.frac_3d, point_buckets=train_config.point_buckets,
-        augment=train_config.augment, seed=train_config.seed,
-        cache=batching.ExampleCache() if train_config.cache_examples else None)
+    dataset = training.train_batches(
+        data_dir, model_config, train_config.batch_size, data_config, train_config.seed,
+        batching.ExampleCache() if data_config.cache_examples else None)
     task.fit(dataset, steps_per_epoch=WARMUP_STEPS, epochs=1, verbose=0)
     start = time.perf_counter()
     task.fit(dataset, steps_per_epoch=timed_steps, epochs=1, verbose=0)
     return (time.perf_counter() - start) / timed_steps
 
 
-def describe_budget(train_config):
-    """One sentence on the training budget of train_config (for the result tables)."""
-    t = train_config
+def describe_budget(train_config, data_config):
+    """One sentence on the training budget of train_config and data_config (for the result
+    tables)."""
+    t, d = train_config, data_config
     steps = t.epochs * t.steps_per_epoch
     schedule = (f"x{t.lr_decay_rate:g} per epoch" if t.lr_schedule == "exponential"
                 else "cosine to 0")
@@ -191,5 +201,5 @@ def describe_budget(train_config):
         schedule += f", warm-up {t.warmup_steps} steps"
     return (f"{steps} steps ({t.epochs} epoch{'s' if t.epochs > 1 else ''} of "
             f"{t.steps_per_epoch}), batch {t.batch_size}, learning rate {t.learning_rate:g} "
-            f"({schedule}), seed {t.seed}, augmentation {'on' if t.augment else 'off'}"
-            + (", decoded examples held in memory" if t.cache_examples else ""))
+            f"({schedule}), seed {t.seed}, augmentation {'on' if d.augment else 'off'}"
+            + (", decoded examples held in memory" if d.cache_examples else ""))

@@ -22,19 +22,19 @@ def cell_name(lambda_2d, frac_3d):
     return f"lambda{lambda_2d:g}-frac{frac_3d:g}"
 
 
-def run_sweep(model_config, train_config, data_dir, runs_dir, lambdas, fracs_3d, jobs=1,
-              verbose=2):
+def run_sweep(model_config, train_config, data_config, data_dir, runs_dir, lambdas, fracs_3d,
+              jobs=1, verbose=2):
     """Trains and evaluates every (λ, frac_3d) cell into runs_dir/<cell_name>, `jobs` at once
     (experiment.run_experiments).
 
     Returns {"lambdas": [R], "fracs_3d": [C], "cells": [R][C] records of
-    experiment.run_experiment, "budget": describe_budget(train_config)}.
+    experiment.run_experiment, "budget": describe_budget(train_config, data_config)}.
     """
     if not lambdas or not fracs_3d:
         raise ValueError("lambdas, fracs_3d: expected at least one value each")
     grid = [(lambda_2d, frac_3d) for lambda_2d in lambdas for frac_3d in fracs_3d]
-    experiments = [(model_config,
-                    dataclasses.replace(train_config, lambda_2d=lambda_2d, frac_3d=frac_3d),
+    experiments = [(model_config, dataclasses.replace(train_config, lambda_2d=lambda_2d),
+                    dataclasses.replace(data_config, frac_3d=frac_3d),
                     os.path.join(runs_dir, cell_name(lambda_2d, frac_3d)))
                    for lambda_2d, frac_3d in grid]
     records = []
@@ -45,7 +45,7 @@ def run_sweep(model_config, train_config, data_dir, runs_dir, lambdas, fracs_3d,
               f"val MPJPE 3D {report.number(record['val']['mpjpe_3d_cm'])} cm")
     cells = [records[i:i + len(fracs_3d)] for i in range(0, len(records), len(fracs_3d))]
     return {"lambdas": list(lambdas), "fracs_3d": list(fracs_3d), "cells": cells,
-            "budget": describe_budget(train_config)}
+            "budget": describe_budget(train_config, data_config)}
 
 
 def metric_grid(results, split, key):
