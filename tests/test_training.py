@@ -165,6 +165,18 @@ def test_a_run_written_before_the_data_config_reads_as_one(tmp_path):
                                     DataConfig(frac_3d=0.5, augment=True), "data", "default"))
 
 
+@pytest.mark.parametrize("stored", [
+    [], {"model": {}, "train": {}}, {"model": {}, "train": {}, "data": 3},
+    {"model": {}, "train": {}, "data_config": 5, "data": "DIR"}, {"model": {}, "train": 1},
+])
+def test_a_config_json_that_training_does_not_write_is_named(stored, tmp_path):
+    run = Run(str(tmp_path / "run"))
+    run.write_config(stored)
+    with pytest.raises(RunError, match="config.json: expected an object with model, train and "
+                                       r"data_config \(objects\) and data \(a folder\)"):
+        run.read_config()
+
+
 def test_more_epochs_continue_a_run_but_one_whose_cosine_schedule_has_ended(tmp_path):
     for schedule in ("exponential", "cosine"):
         run = Run(str(tmp_path / schedule))

@@ -164,11 +164,11 @@ def _check_mixes(parser, args, train_config, data_config, flags):
         mixes = [(f"--variants {name} with --frac-3d {data_config.frac_3d:g}",
                   dataclasses.replace(train_config, **ablations.VARIANTS[name].train_changes),
                   data_config) for name in args.variants]
-    for flags, mix_train_config, mix_data_config in mixes:
+    for named, mix_train_config, mix_data_config in mixes:
         try:
             configs.check_batch_mix(mix_train_config, mix_data_config)
         except ValueError as error:
-            parser.error(f"argument {flags}: {error}")
+            parser.error(f"argument {named}: {error}")
 
 
 def _steps(args, model_config, train_config, data_config, data_dir):
