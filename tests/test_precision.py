@@ -37,7 +37,7 @@ def test_precision_is_validated_naming_the_field():
 
 def test_train_cli_precision_flag(capsys):
     parser = train_cli.make_parser()
-    _, _, train_config = train_cli.parse_args(parser, ["--precision", BF16])
+    _, _, train_config, _ = train_cli.parse_args(parser, ["--precision", BF16])
     assert train_config.precision == BF16
     with pytest.raises(SystemExit) as done:
         train_cli.parse_args(parser, ["--precision", "bfloat16"])
