@@ -89,6 +89,15 @@ def test_experiments_side_by_side_train_on_one_cpu_each_in_order(synthetic_data,
         list(experiment.run_experiments(clash, synthetic_data, jobs=2))
 
 
+def test_experiments_that_cannot_train_are_refused_before_any_trains(tmp_path):
+    runs = [(tiny_model_config(), configs.TrainConfig(), configs.DataConfig(), str(tmp_path / "a")),
+            (tiny_model_config(), configs.TrainConfig(lambda_2d=0.0),
+             configs.DataConfig(frac_3d=0.0), str(tmp_path / "b"))]
+    with pytest.raises(ValueError, match=r"^lambda_2d: expected > 0 with frac_3d 0.* \(in .*b\)"):
+        next(experiment.run_experiments(runs, "no-data"))
+    assert not os.listdir(tmp_path)
+
+
 @pytest.fixture
 def recorded(monkeypatch):
     """Replaces training by a recorder: cell i gets MPJPE 3D = i + 1 cm, 2D = 10 (i + 1) px."""

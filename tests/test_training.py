@@ -236,6 +236,7 @@ def test_data_is_counted_once_and_checked_before_training(synthetic_data, tmp_pa
     (["--steps-per-epoch", "-1"], "argument --steps-per-epoch: steps_per_epoch"),
     (["--batch-size", "0"], "argument --batch-size: batch_size"),
     (["--frac-3d", "1.5"], "argument --frac-3d: frac_3d"),
+    (["--frac-3d", "nan"], "argument --frac-3d: frac_3d: expected a fraction in [0, 1], got nan"),
     (["--point-buckets", "-1"], "argument --point-buckets: point_buckets: expected an integer"),
     (["--preset", "small", "--point-buckets", "257"],
      "argument --point-buckets: expected at most the small preset's max_points (256), got 257"),
