@@ -125,10 +125,12 @@ def test_keypoints_project_onto_the_body_and_points_onto_the_crop(dataset):
     """Exact 3D keypoints (where both labels exist) project to the exact 2D keypoints, and the
     LiDAR points on the person fall inside the crop: one camera model and one frame for all."""
     _, _, examples = dataset
+    # traced once for any number of points: eager, the rolling-shutter solve costs seconds here
+    project = tf.function(camera.project_into_image, reduce_retracing=True)
     for example in examples["val"] + examples["test"]:
         camera_inputs = show.camera_of(example)
         joints = example["keypoints/3d_clean"].reshape(14, 3)[:13].astype(np.float64)
-        uv = camera.project_into_image(joints, camera_inputs)[0].numpy()
+        uv = project(joints, camera_inputs)[0].numpy()
         labelled = example["keypoints/2d_visibility_clean"][:13] > 0
         np.testing.assert_allclose(
             uv[labelled], example["keypoints/2d_clean"].reshape(14, 2)[:13][labelled], atol=0.05)
@@ -137,7 +139,7 @@ def test_keypoints_project_onto_the_body_and_points_onto_the_crop(dataset):
         box = example["box/3d"]
         local = geometry_np.vehicle_to_box(points, box)
         points = points[geometry_np.inside_box(points, box) & (local[:, 2] > 0.1 - box[5] / 2)]
-        uv, _, valid = (t.numpy() for t in camera.project_into_image(points, camera_inputs))
+        uv, _, valid = (t.numpy() for t in project(points, camera_inputs))
         size = np.array([example["camera/width"], example["camera/height"]])
         uv = uv[valid]
         uv = uv[np.all((uv >= 0) & (uv < size), axis=1)]
