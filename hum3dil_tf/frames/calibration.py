@@ -98,7 +98,7 @@ def _image_size(value, where):
     return (_size_px(value[0], f"{where}[0] (width)"), _size_px(value[1], f"{where}[1] (height)"))
 
 
-def _rigid(value, where, allow_flat=False):
+def rigid_transform(value, where, allow_flat=False):
     """A proper rigid transform [4, 4] (float64), else FrameInputError.
 
     Its rotation part is replaced by the nearest rotation (SVD; OpenCV's Rodrigues does the
@@ -154,7 +154,7 @@ class Calibration:
         values = {
             "camera_matrix": _camera_matrix(self.camera_matrix, f"{source}: camera_matrix"),
             "dist_coeffs": _dist_coeffs(self.dist_coeffs, f"{source}: dist_coeffs"),
-            "T_camera_from_points": _rigid(self.T_camera_from_points,
+            "T_camera_from_points": rigid_transform(self.T_camera_from_points,
                                            f"{source}: T_camera_from_points"),
         }
         for name, value in values.items():
@@ -183,7 +183,7 @@ def _from_wod(values, source):
     if intrinsic[0] <= 0 or intrinsic[1] <= 0:
         raise _error(f"{source}: intrinsic", "f_u, f_v > 0",
                      f"f_u = {intrinsic[0]:g}, f_v = {intrinsic[1]:g}")
-    extrinsic = _rigid(values["extrinsic"], f"{source}: extrinsic", allow_flat=True)
+    extrinsic = rigid_transform(values["extrinsic"], f"{source}: extrinsic", allow_flat=True)
     width = _size_px(values["width"], f"{source}: width")
     height = _size_px(values["height"], f"{source}: height")
     direction = values.get("rolling_shutter_direction", GLOBAL_SHUTTER)

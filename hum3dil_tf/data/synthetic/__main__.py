@@ -1,4 +1,5 @@
-"""CLI: python -m hum3dil_tf.data.synthetic --out DIR --num N --seed S [--workers 2] ..."""
+"""CLI: python -m hum3dil_tf.data.synthetic --out DIR --num N --seed S [--rig RIG] [--camera
+NAME] [--workers 2] ..."""
 
 from hum3dil_tf.quiet import add_verbose_flag, quiet_start
 
@@ -8,7 +9,7 @@ import argparse  # noqa: E402
 import dataclasses  # noqa: E402
 import os  # noqa: E402
 
-from hum3dil_tf import cli  # noqa: E402
+from hum3dil_tf import cli, rigs  # noqa: E402
 from hum3dil_tf.data import schema  # noqa: E402
 from hum3dil_tf.data.synthetic import generator  # noqa: E402
 
@@ -32,13 +33,20 @@ def dataset_folder_to_write(text):
 def _parser(defaults):
     parser = argparse.ArgumentParser(
         prog="python -m hum3dil_tf.data.synthetic",
-        description="Writes a synthetic Waymo-like dataset of pedestrians and cyclists: "
-                    "DIR/train, DIR/val, DIR/test (sharded TFRecords) and DIR/dataset.json.")
+        description="Writes a synthetic Waymo-like dataset of pedestrians and cyclists seen "
+                    "through a rig: DIR/train, DIR/val, DIR/test (sharded TFRecords) and "
+                    "DIR/dataset.json.")
     parser.add_argument("--out", type=dataset_folder_to_write, required=True,
                         help="dataset folder to write (new or empty)")
     parser.add_argument("--num", type=cli.positive_int, required=True,
                         help="number of examples in all")
     parser.add_argument("--seed", type=cli.integer_at_least(0), default=0)
+    parser.add_argument("--rig", default=defaults.rig,
+                        help=f"a shipped rig ({', '.join(rigs.SHIPPED_RIGS)}) or a rig file "
+                             "(docs/own_rig.md; default %(default)s)")
+    parser.add_argument("--camera", default=defaults.camera, metavar="NAME",
+                        help="the one rig camera to render (default: each example draws one "
+                             "by the rig's camera weights)")
     parser.add_argument("--workers", type=cli.positive_int, default=2,
                         help="processes (default 2)")
     parser.add_argument("--val-frac", type=FRACTION, default=defaults.val_frac,
@@ -51,7 +59,8 @@ def _parser(defaults):
     parser.add_argument("--max-crop-side-px", type=cli.integer_at_least(16),
                         default=defaults.max_crop_side_px)
     parser.add_argument("--min-distance-m", type=DISTANCE_M, default=defaults.min_distance_m,
-                        help="nearest person, m from the TOP LiDAR (default %(default)s)")
+                        help="nearest person, m from the rig's reference LiDAR (default "
+                             "%(default)s)")
     parser.add_argument("--mean-distance-m", type=DISTANCE_M, default=defaults.mean_distance_m,
                         help="mean distance, m (default %(default)s)")
     parser.add_argument("--max-distance-m", type=DISTANCE_M, default=defaults.max_distance_m,
@@ -84,6 +93,15 @@ def _check_together(parser, args):
                      f"< --max-distance-m, got {', '.join(map(str, distances))}")
     if not sum(args.train_mix) > 0:
         parser.error(f"argument --train-mix: expected a positive total, got {args.train_mix}")
+    try:  # a bad rig file in one line, without the usage
+        rig = rigs.read_rig(args.rig)
+    except rigs.RigFileError as error:
+        cli.exit_with_error(parser, f"argument --rig: {error}")
+    if args.camera:
+        try:
+            rig.camera(args.camera)
+        except rigs.RigFileError as error:
+            cli.exit_with_error(parser, f"argument --camera: {error}")
 
 
 def main(argv=None):
@@ -97,7 +115,8 @@ def main(argv=None):
         examples_per_shard=args.examples_per_shard, max_crop_side_px=args.max_crop_side_px,
         train_mix=tuple(args.train_mix), min_distance_m=args.min_distance_m,
         mean_distance_m=args.mean_distance_m, max_distance_m=args.max_distance_m,
-        label_noise=args.label_noise, cyclist_frac=args.cyclist_frac)
+        label_noise=args.label_noise, cyclist_frac=args.cyclist_frac, rig=args.rig,
+        camera=args.camera)
     try:
         info = generator.generate_dataset(args.out, args.num, args.seed, args.workers, config,
                                           progress=not args.no_progress)

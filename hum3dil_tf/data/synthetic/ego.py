@@ -2,17 +2,15 @@
 
 The scene is generated in a local world frame: the frame's vehicle sits at the origin at time 0,
 facing `heading_rad`, level. The vehicle drives at `speed_mps` along its heading while turning
-at `yaw_rate_rad_s`; each camera image is taken at its own pose_timestamp, with the rig's real
-offsets between cameras and its real trigger, shutter and readout times, so the rolling shutter
-sees the real exposure pattern. `to_global` adds a WOD-like offset to poses and times when the
+at `yaw_rate_rad_s`; each camera image is taken at its own pose_timestamp, with the rig's
+offsets between cameras and its trigger, shutter and readout times, so the rolling shutter
+sees the real exposure pattern (a rig camera's timing, hum3dil_tf.rigs). `to_global` adds a WOD-like offset to poses and times when the
 example is written (the schema re-centres them again when it encodes).
 """
 
 import dataclasses
 
 import numpy as np
-
-_REFERENCE_CAMERA = "FRONT"  # the rig's frame pose is this camera's pose: its time is the frame's
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,11 +48,11 @@ def vehicle_pose(ego, time_s):
     return pose
 
 
-def image_metadata(rig, camera_name, ego):
-    """The image metadata dict of camera_name (local world frame, times from the frame time)."""
-    example = rig["cameras"][camera_name]["example_image_metadata"]
-    reference = rig["cameras"][_REFERENCE_CAMERA]["example_image_metadata"]["pose_timestamp"]
-    pose_time = example["pose_timestamp"] - reference
+def image_metadata(camera, ego):
+    """The image metadata dict of a rigs.RigCamera (local world frame, times from the frame
+    time)."""
+    timing = camera.timing
+    pose_time = timing["pose_timestamp"]
     pose = vehicle_pose(ego, pose_time)
     yaw = ego.heading_rad + ego.yaw_rate_rad_s * pose_time
     velocity = np.array([ego.speed_mps * np.cos(yaw), ego.speed_mps * np.sin(yaw), 0.0,
@@ -63,9 +61,9 @@ def image_metadata(rig, camera_name, ego):
         "pose": pose,
         "velocity": velocity,
         "pose_timestamp": pose_time,
-        "shutter": float(example["shutter"]),
-        "camera_trigger_time": example["camera_trigger_time"] - reference,
-        "camera_readout_done_time": example["camera_readout_done_time"] - reference,
+        "shutter": timing["shutter"],
+        "camera_trigger_time": timing["camera_trigger_time"],
+        "camera_readout_done_time": timing["camera_readout_done_time"],
         "frame_pose": vehicle_pose(ego, 0.0),
     }
 

@@ -1,11 +1,13 @@
 """Synthetic Waymo-like pedestrian and cyclist examples: one example from (seed, index), and
 the dataset.
 
-An example is one person seen by one camera of the rig (`hum3dil_tf.rig`) in one frame: a
-pedestrian, or a cyclist riding a bicycle (a share cyclist_frac of the examples, the plan's
-choice: `labels`), whose 3D and 2D boxes hold the rider and the bicycle as WOD's do. The
-person is placed in the chosen camera's view at a random distance from the TOP LiDAR,
-the scene is built around them, the LiDAR is ray cast, the 2D box and keypoints come from
+An example is one person seen by one camera of a rig (`hum3dil_tf.rigs`: the Waymo rig by
+default, or any rig file) in one frame: a pedestrian, or a cyclist riding a bicycle (a share
+cyclist_frac of the examples, the plan's choice: `labels`), whose 3D and 2D boxes hold the rider
+and the bicycle as WOD's do. The camera is drawn by the rig's camera weights (or forced by
+SyntheticConfig.camera); the person is placed in its view at a random distance from the rig's
+reference LiDAR (and off the ego vehicle's keep-out box), the scene is built around them,
+every LiDAR of the rig is ray cast, the 2D box and keypoints come from
 `hum3dil_tf.camera.project_points`, keypoint occlusion from depth tests, and the crop around
 the 2D box is rendered and stored as JPEG. Everything an example holds is drawn from a NumPy
 generator seeded by (seed, index) (and the person by (seed, subject)), so a dataset's bytes do
@@ -21,6 +23,7 @@ labels are kept under schema.CLEAN_FEATURES.
 
 import concurrent.futures
 import dataclasses
+import functools
 import math
 import multiprocessing
 import os
@@ -35,7 +38,7 @@ import numpy as np  # noqa: E402
 import tensorflow as tf  # noqa: E402
 import tqdm  # noqa: E402
 
-from hum3dil_tf import camera, geometry_np, keypoints, rig as rig_lib  # noqa: E402
+from hum3dil_tf import camera, geometry_np, keypoints, rigs  # noqa: E402
 from hum3dil_tf.data import schema  # noqa: E402
 from hum3dil_tf.data.synthetic import (annotation, body, ego, labels, lidar,  # noqa: E402
                                        raycast, render, scene)
@@ -48,10 +51,6 @@ GENERATOR_VERSION = 2
 # subject's (by subject), 2 the plan's (labels.plan).
 ANNOTATION_STREAM = 3
 LIDAR_STREAM = 4
-CAMERA_WEIGHTS = {"FRONT": 0.3, "FRONT_LEFT": 0.2, "FRONT_RIGHT": 0.2, "SIDE_LEFT": 0.15,
-                  "SIDE_RIGHT": 0.15}
-# The ego vehicle's footprint in its own frame (x min, x max, y half width; m), kept clear.
-_VEHICLE_KEEP_OUT = (-1.6, 4.5, 1.6)
 _BOX_PADDING_M = 0.03  # WOD boxes sit a little loose around the person
 _OCCLUSION_SLACK_M = 0.04
 _MIN_BOX_HEIGHT_PX = 10.0
@@ -64,8 +63,11 @@ _MIN_VISIBLE_WITH_OCCLUDER = 6  # an occluder hiding more is taken out again
 class SyntheticConfig:
     """How the synthetic dataset is drawn.
 
-    Distances (from the TOP LiDAR, m) follow min + (max - min) * Beta(distance_shape, b) with b
-    set so that the mean is mean_distance_m. box_margin_m enlarges the 3D box on every side
+    rig: a shipped rig's name (hum3dil_tf.rigs.SHIPPED_RIGS) or a rig file's path; camera: the
+    one rig camera every example is seen by ("": each example draws one by the rig's weights).
+    Distances (from the rig's reference LiDAR, m) follow min + (max - min) * Beta(distance_shape,
+    b) with b set so that the mean is mean_distance_m; a LiDAR that reaches less far than
+    max_distance_m shrinks the range to its max_range_m, the mean in proportion. box_margin_m enlarges the 3D box on every side
     for the LiDAR crop. The crop is the 2D box grown by crop_margin of its size on each side;
     the stored JPEG is the crop at native resolution, scaled down so that its long side is at
     most max_crop_side_px (image/crop_box stays in full-image px). label_noise scales the
@@ -94,6 +96,8 @@ class SyntheticConfig:
     child_fraction: float = 0.08
     label_noise: float = 1.0
     cyclist_frac: float = 0.06
+    rig: str = "waymo"
+    camera: str = ""
 
     def __post_init__(self):
         if not self.min_distance_m < self.mean_distance_m < self.max_distance_m:
@@ -114,14 +118,6 @@ class SyntheticConfig:
             if len(getattr(self, name)) != len(labels.LABEL_KINDS):
                 raise ValueError(f"{name}: expected weights for {labels.LABEL_KINDS}, got "
                                  f"{getattr(self, name)}")
-
-
-def calibration(rig, camera_name):
-    """The calibration dict of project_points for a rig camera (NumPy)."""
-    cam = rig["cameras"][camera_name]
-    return {"intrinsic": cam["intrinsic"], "extrinsic": cam["extrinsic"],
-            "width": float(cam["width"]), "height": float(cam["height"]),
-            "rolling_shutter_direction": int(cam["rolling_shutter_direction"])}
 
 
 class _Projector:
@@ -165,26 +161,41 @@ def _silhouette_points(solids, camera_centre):
                            for s, lft, u in zip(solids, left, up)])
 
 
-def _sample_position(rng, rig, camera_name, config):
-    """A ground position (x, y) in camera_name's view, off the ego vehicle."""
-    cam = rig["cameras"][camera_name]
-    axis = cam["extrinsic"][:3, 0]
+def distance_range_m(config, lidar):
+    """(min, mean, max) distance of a person from the reference RigLidar (m): config's, with a
+    max beyond the LiDAR's max_range_m brought down to it and the mean in proportion."""
+    low, mean, high = config.min_distance_m, config.mean_distance_m, config.max_distance_m
+    if high <= lidar.max_range_m:
+        return low, mean, high
+    if lidar.max_range_m <= low:
+        raise ValueError(f"distances: expected min_distance_m ({low}) below the reference "
+                         f"LiDAR {lidar.name}'s max_range_m ({lidar.max_range_m})")
+    scale = (lidar.max_range_m - low) / (high - low)
+    return low, low + (mean - low) * scale, lidar.max_range_m
+
+
+def _sample_position(rng, rig, cam, config):
+    """A ground position (x, y) in the view of the RigCamera cam, off the ego vehicle."""
+    axis = cam.extrinsic[:3, 0]
     camera_yaw = np.arctan2(axis[1], axis[0])
-    f_u, c_u, width = cam["intrinsic"][0], cam["intrinsic"][2], cam["width"]
+    f_u, c_u, width = cam.intrinsic[0], cam.intrinsic[2], cam.width
     half_fov = np.arctan(max(c_u, width - c_u) / f_u)
-    laser_xy = rig["lasers"]["TOP"]["extrinsic"][:2, 3]
-    span = config.max_distance_m - config.min_distance_m
-    mean = (config.mean_distance_m - config.min_distance_m) / span
+    laser_xy = rig.reference.extrinsic[:2, 3]
+    low, mean_m, high = distance_range_m(config, rig.reference)
+    span = high - low
+    mean = (mean_m - low) / span
     b = config.distance_shape * (1 - mean) / mean
-    x_min, x_max, half_width = _VEHICLE_KEEP_OUT
     for _ in range(_PLACEMENT_TRIES):
-        distance = config.min_distance_m + span * rng.beta(config.distance_shape, b)
+        distance = low + span * rng.beta(config.distance_shape, b)
         yaw = camera_yaw + rng.uniform(-1.05, 1.05) * half_fov
         xy = laser_xy + distance * np.array([np.cos(yaw), np.sin(yaw)])
-        if not (x_min < xy[0] < x_max and abs(xy[1]) < half_width):
+        if rig.ego_keep_out_m is None:
+            return xy
+        x_min, x_max, y_min, y_max = rig.ego_keep_out_m
+        if not (x_min < xy[0] < x_max and y_min < xy[1] < y_max):
             return xy
     raise ValueError(f"distances: no ground position off the ego vehicle in view of "
-                     f"{camera_name} in {_PLACEMENT_TRIES} tries; raise min_distance_m "
+                     f"{cam.name} in {_PLACEMENT_TRIES} tries; raise min_distance_m "
                      f"({config.min_distance_m}) or max_distance_m ({config.max_distance_m})")
 
 
@@ -206,14 +217,14 @@ def _visibility(the_scene, origins, directions, distance_m, slack_m):
     return np.where(hit < distance_m - slack_m, keypoints.OCCLUDED, keypoints.VISIBLE)
 
 
-def _place(rng, rig, camera_name, posed, calib, meta, config):
-    """Places posed in view of camera_name: (person, heading, position, the amodal 2D box
+def _place(rng, rig, cam, posed, calib, meta, config):
+    """Places posed in view of the RigCamera cam: (person, heading, position, the amodal 2D box
     clipped to the image [4], and the projected camera keypoints: uv [14, 2], depth [14],
     valid [14])."""
     width, height = calib["width"], calib["height"]
     camera_centre = calib["extrinsic"][:3, 3]
     for _ in range(_PLACEMENT_TRIES):
-        xy = _sample_position(rng, rig, camera_name, config)
+        xy = _sample_position(rng, rig, cam, config)
         heading = rng.uniform(-np.pi, np.pi)
         position = np.array([xy[0], xy[1], rng.normal(0.0, 0.05)])
         person = body.placed(posed, heading, position)
@@ -229,14 +240,14 @@ def _place(rng, rig, camera_name, posed, calib, meta, config):
                 np.maximum(box_2d[2:] - box_2d[:2], 0)) >= 0.4 * np.prod(full[2:] - full[:2])):
             joints = slice(-keypoints.NUM_JOINTS, None)
             return person, heading, position, box_2d, uv[joints], depth[joints], valid[joints]
-    raise RuntimeError(f"no placement in view of {camera_name} after {_PLACEMENT_TRIES} tries; "
+    raise RuntimeError(f"no placement in view of {cam.name} after {_PLACEMENT_TRIES} tries; "
                        f"check the distance settings of {config}")
 
 
 def _keypoint_visibility(world, person, laser_origin, uv, depth, calib, meta):
     """VISIBLE or OCCLUDED of the camera keypoints [14] (projected at uv [14, 2], camera depth
     [14]) and of the laser keypoints [14], by depth tests along the camera's rays through the
-    projected keypoints and the TOP LiDAR's rays to them, allowing for each joint's depth
+    projected keypoints and the reference LiDAR's rays to them, allowing for each joint's depth
     under the skin."""
     cam_origins, cam_dirs, depth_per_m = render.unit_rays(uv[:, 0], uv[:, 1], calib, meta)
     laser_dirs = person.laser_keypoints() - laser_origin
@@ -263,27 +274,38 @@ def _crop(box_2d, width, height, config):
     return crop, out_size, 2 if max(out_size) <= _SUPERSAMPLE_BELOW_PX else 1
 
 
+def _draw_camera(rng, rig, config):
+    """The RigCamera of an example: drawn by the rig's weights, or config.camera (drawn all
+    the same, so that forcing a camera changes nothing else of the example)."""
+    names = list(rig.cameras)
+    weights = np.array([cam.weight for cam in rig.cameras.values()])
+    drawn = names[rng.choice(len(names), p=weights / weights.sum())]
+    return rig.camera(config.camera or drawn)
+
+
 def make_example(spec, seed, config, rig=None):
-    """The schema values (NumPy, float64 poses and times) of example spec.index."""
-    rig = rig or rig_lib.load_rig()
+    """The schema values (NumPy, float64 poses and times) of example spec.index, seen through
+    rig (a rigs.Rig; None: config.rig's)."""
+    rig = rig or load_rig(config.rig)
     rng = np.random.default_rng([seed, 0, spec.index])
     subject = body.sample_subject(np.random.default_rng([seed, 1, spec.subject]),
                                   config.child_fraction)
-    names = list(CAMERA_WEIGHTS)
-    camera_name = names[rng.choice(len(names), p=list(CAMERA_WEIGHTS.values()))]
-    calib = calibration(rig, camera_name)
+    cam = _draw_camera(rng, rig, config)
+    camera_name = cam.name
+    calib = cam.calibration()
     width, height = calib["width"], calib["height"]
-    meta = ego.image_metadata(rig, camera_name, ego.sample_ego(
+    meta = ego.image_metadata(cam, ego.sample_ego(
         rng, config.max_speed_mps, config.max_yaw_rate_rad_s))
     pose = (body.sample_riding_pose(rng) if spec.object_class == "cyclist"
             else body.sample_pose(rng))
     posed = body.build_body(subject, pose, scene.prop_material(rng))
     person, heading, position, box_2d, uv_kp, depth_kp, valid_kp = _place(
-        rng, rig, camera_name, posed, calib, meta, config)
+        rng, rig, cam, posed, calib, meta, config)
     box_3d = _box_3d(posed, heading, position)
-    laser_origin = rig["lasers"]["TOP"]["extrinsic"][:3, 3]
+    laser_origin = rig.reference.extrinsic[:3, 3]
     world = scene.sample_scene(rng, [person], [calib["extrinsic"][:3, 3], laser_origin],
-                               position[2], config.occluder_prob, config.clutter_prob)
+                               position[2], config.occluder_prob, config.clutter_prob,
+                               rig.ego_discs_m)
     in_image = _in_image(uv_kp, valid_kp, width, height)
     vis_2d, vis_3d = _keypoint_visibility(world, person, laser_origin, uv_kp, depth_kp, calib,
                                           meta)
@@ -298,7 +320,7 @@ def make_example(spec, seed, config, rig=None):
     exact = annotation.Labels(box_3d, person.laser_keypoints(), uv_kp, vis_2d)
     annotated = annotation.annotate(np.random.default_rng([seed, ANNOTATION_STREAM, spec.index]),
                                     exact, box_2d, config.label_noise)
-    points = lidar.scan(world.solids, rig["lasers"], annotated.box_3d,
+    points = lidar.scan(world.solids, list(rig.lidars.values()), annotated.box_3d,
                         [seed, LIDAR_STREAM, spec.index], config.box_margin_m)
 
     crop, out_size, supersample = _crop(box_2d, width, height, config)
@@ -313,7 +335,7 @@ def make_example(spec, seed, config, rig=None):
         "subject_id": f"synthetic-{seed}/subject-{spec.subject:06d}",
         "image/encoded": jpeg,
         "image/crop_box": crop,
-        "camera/name": rig_lib.CAMERA_IDS[camera_name],
+        "camera/name": cam.camera_id,
         "camera/intrinsic": calib["intrinsic"],
         "camera/extrinsic": calib["extrinsic"].reshape(-1),
         "camera/width": int(width),
@@ -357,25 +379,23 @@ def _encode(job):
     if _INIT_ERROR is not None:
         raise GenerationError(f"synthetic worker failed to start: {_INIT_ERROR}")
     try:
-        return schema.encode_example(make_example(spec, seed, config, _worker_rig()))
+        return schema.encode_example(make_example(spec, seed, config, load_rig(config.rig)))
     except Exception as error:
         # The message alone crosses the process boundary: say which example and why.
         raise GenerationError(f"synthetic example {spec.index} ({spec.split}, seed {seed}) "
                               f"failed: {type(error).__name__}: {error}") from error
 
 
-_RIG = None
 _INIT_ERROR = None  # "Type: message" of a failed _init_worker, raised by the worker's first job
 
 
-def _worker_rig():
-    global _RIG
-    if _RIG is None:
-        _RIG = rig_lib.load_rig()
-    return _RIG
+@functools.lru_cache(maxsize=4)
+def load_rig(name_or_path):
+    """The rigs.Rig of a shipped name or a rig file, read once per process."""
+    return rigs.read_rig(name_or_path)
 
 
-def _init_worker():
+def _init_worker(rig_name):
     """Per worker process: one TensorFlow thread (the workers are the parallelism).
 
     multiprocessing imports the caller's main module in each worker; when that import already
@@ -391,7 +411,7 @@ def _init_worker():
         except RuntimeError as error:
             if "after initialization" not in str(error):
                 raise
-        _worker_rig()
+        load_rig(rig_name)
     except Exception as error:  # reported by _encode, see the docstring
         _INIT_ERROR = f"{type(error).__name__}: {error}"
 
@@ -414,7 +434,8 @@ def serialized_examples(specs, seed, config, workers=2):
     context = multiprocessing.get_context("forkserver")
     context.set_forkserver_preload([__name__])
     executor = concurrent.futures.ProcessPoolExecutor(workers, mp_context=context,
-                                                      initializer=_init_worker)
+                                                      initializer=_init_worker,
+                                                      initargs=(config.rig,))
     try:
         yield from executor.map(_encode, jobs, chunksize=4)
     except concurrent.futures.process.BrokenProcessPool as error:
@@ -445,6 +466,9 @@ def generate_dataset(out_dir, num_examples, seed, workers=None, config=None, pro
     With workers > 1 the workers import the calling script's main module, as multiprocessing
     does: call this from under `if __name__ == "__main__":` in a script."""
     config = config or SyntheticConfig()
+    rig = load_rig(config.rig)  # a bad rig file or camera is named before any work
+    if config.camera:
+        rig.camera(config.camera)
     if workers is None:
         workers = 2 if num_examples >= POOL_MIN_EXAMPLES else 1
     specs = plan(num_examples, seed, config)
@@ -460,7 +484,7 @@ def generate_dataset(out_dir, num_examples, seed, workers=None, config=None, pro
         writers.close()
     info = {"source": "synthetic", "generator_version": GENERATOR_VERSION, "seed": seed,
             "label_noise": config.label_noise, "counts": counts,
-            "config": dataclasses.asdict(config)}
+            "config": dataclasses.asdict(config), "rig": rig.values}
     schema.write_dataset_info(out_dir, info)
     return info
 

@@ -3,7 +3,7 @@ street clutter, occluders between the camera and the person, other people, and t
 
 One scene serves both sensors, so an occluder that hides a leg from the camera also takes the
 LiDAR points off it, and clutter next to the person leaves points inside the person's box.
-All positions are in the frame's vehicle frame (m).
+All positions are in the frame's rig (vehicle) frame (m).
 """
 
 import dataclasses
@@ -206,11 +206,13 @@ def _seat(rng, person, ground_z):
     return raycast.Box(seat_centre, axes, half, _plain(rng, _pick(rng, _WALLS)))
 
 
-def sample_scene(rng, people, sensors, ground_z, occluder_prob=0.25, clutter_prob=0.35):
-    """The scene around placed pedestrians (body.Body list, vehicle frame; the first is the one
+def sample_scene(rng, people, sensors, ground_z, occluder_prob=0.25, clutter_prob=0.35,
+                 ego_discs_m=()):
+    """The scene around placed pedestrians (body.Body list, rig frame; the first is the one
     the scene is built for) seen from the sensors [k, 3] (the camera's centre first, then the
-    LiDAR's): background objects are placed around the people's common centre and never cut
-    the lines of sight to any of them; an occluder (with occluder_prob) does, partly."""
+    LiDAR's): background objects are placed around the people's common centre, outside the ego
+    vehicle's discs (x, y, radius; m) and never cut the lines of sight to any of them; an
+    occluder (with occluder_prob) does, partly."""
     sensors = np.asarray(sensors)
     camera_centre = sensors[0]
     extents = [person.extent() for person in people]
@@ -225,12 +227,12 @@ def sample_scene(rng, people, sensors, ground_z, occluder_prob=0.25, clutter_pro
         np.stack([p["head_center"], (p["left_hip"] + p["right_hip"]) / 2,
                   (p["left_ankle"] + p["right_ankle"]) / 2])
         for p in (person.points for person in people)])
-    # The people, the camera, and the ego vehicle (two discs over its footprint).
+    # The people, the camera, and the ego vehicle.
     centres = [(a + b) / 2 for a, b in extents]
     keep_out = [(c, np.linalg.norm(high[:2] - low[:2]) / 2 + 0.15)
                 for c, (low, high) in zip(centres, extents)]
-    keep_out += [(camera_centre, 1.5), (np.array([0.2, 0.0, 0.0]), 2.3),
-                 (np.array([2.8, 0.0, 0.0]), 2.3)]
+    keep_out += [(camera_centre, 1.5)] + [(np.array([x, y, 0.0]), radius)
+                                          for x, y, radius in ego_discs_m]
     others = [_ground(rng, ground_z)]
 
     def add_background(solids):
