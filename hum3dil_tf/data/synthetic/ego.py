@@ -4,8 +4,9 @@ The scene is generated in a local world frame: the frame's vehicle sits at the o
 facing `heading_rad`, level. The vehicle drives at `speed_mps` along its heading while turning
 at `yaw_rate_rad_s`; each camera image is taken at its own pose_timestamp, with the rig's
 offsets between cameras and its trigger, shutter and readout times, so the rolling shutter
-sees the real exposure pattern (a rig camera's timing, hum3dil_tf.rigs). `to_global` adds a WOD-like offset to poses and times when the
-example is written (the schema re-centres them again when it encodes).
+sees the real exposure pattern (a rig camera's timing, hum3dil_tf.rigs). `to_global` adds a
+WOD-like offset to poses and times when the example is written (the schema re-centres them
+again when it encodes).
 """
 
 import dataclasses

@@ -67,13 +67,13 @@ class SyntheticConfig:
     one rig camera every example is seen by ("": each example draws one by the rig's weights).
     Distances (from the rig's reference LiDAR, m) follow min + (max - min) * Beta(distance_shape,
     b) with b set so that the mean is mean_distance_m; a LiDAR that reaches less far than
-    max_distance_m shrinks the range to its max_range_m, the mean in proportion. box_margin_m enlarges the 3D box on every side
-    for the LiDAR crop. The crop is the 2D box grown by crop_margin of its size on each side;
-    the stored JPEG is the crop at native resolution, scaled down so that its long side is at
-    most max_crop_side_px (image/crop_box stays in full-image px). label_noise scales the
-    annotation error of the labels (hum3dil_tf.data.synthetic.annotation; 0: exact labels).
-    cyclist_frac: the share of examples (in expectation) that are cyclists (docs/usage.md
-    says why 0.06).
+    max_distance_m shrinks the range to its max_range_m, the mean in proportion. box_margin_m
+    enlarges the 3D box on every side for the LiDAR crop. The crop is the 2D box grown by
+    crop_margin of its size on each side; the stored JPEG is the crop at native resolution,
+    scaled down so that its long side is at most max_crop_side_px (image/crop_box stays in
+    full-image px). label_noise scales the annotation error of the labels
+    (hum3dil_tf.data.synthetic.annotation; 0: exact labels). cyclist_frac: the share of
+    examples (in expectation) that are cyclists (docs/usage.md says why 0.06).
     """
 
     val_frac: float = 0.1
