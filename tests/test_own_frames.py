@@ -16,7 +16,7 @@ from hum3dil_tf.data.own import (camera_keypoints_from_coco, coco_keypoints_from
                                  read_keypoints_2d, write_keypoints_2d)
 from hum3dil_tf.data.own import __main__ as own_cli
 from hum3dil_tf.data.own import coco, convert, folder
-from hum3dil_tf.frames.boxes import Box3D, write_boxes
+from hum3dil_tf.frames.boxes import Box3D, points_in_box, write_boxes
 from hum3dil_tf.frames.calibration import Calibration, write_calibration
 from hum3dil_tf.frames.points import write_points
 from hum3dil_tf.predict import frame_rows
@@ -239,11 +239,26 @@ def test_3d_labels_make_3d_examples_and_box_2d_is_the_projected_outline(tmp_path
     image = tf.io.decode_jpeg(values["image/encoded"]).numpy()
     assert image.shape == (crop[3] - crop[1], crop[2] - crop[0], 3)
     assert len(values["lidar/points"]) == 40
+    points = np.load(tmp_path / "frames" / "f" / "points.npy")
+    np.testing.assert_array_equal(  # predict's points, from the whole cloud
+        values["lidar/points"],
+        points[points_in_box(points, box, frame_rows.BOX_MARGIN_M)].astype(np.float32))
     np.testing.assert_array_equal(values["camera/pose"], np.eye(4).reshape(-1))
     np.testing.assert_array_equal(values["camera/timing"], np.zeros(4))
     assert values["camera/rolling_shutter_direction"] == 5
     np.testing.assert_allclose(values["camera/intrinsic"][:4], [60, 60, 60, 45])
     assert values["subject_id"] == b"own/f/c"
+
+
+def test_near_boxes_keeps_every_point_of_a_turned_box():
+    rng = np.random.default_rng(2)
+    points = rng.uniform(-3, 3, (20000, 3))
+    boxes = [Box3D(np.array([0.5, -0.2, 0.1]), np.array([2.0, 0.5, 1.0]), heading, "p")
+             for heading in (0.0, 0.7, -2.1)]
+    for box in boxes:
+        near = convert.near_boxes(points, [box], 0.15)
+        inside = points_in_box(points, box, 0.15)
+        assert inside.sum() > 100 and np.all(near[inside]) and near.sum() < 4 * inside.sum()
 
 
 def test_splits_never_cut_a_sequence_and_are_deterministic(tmp_path):

@@ -56,7 +56,8 @@ class OwnFrame:
     frame); calibration (frames.calibration.Calibration); boxes (list of Box3D);
     labels_2d {box id: (keypoints_2d float64 [14, 2] camera order, WOD px, visibility int64
     [14])}; labels_3d {box id: (keypoints_3d float64 [14, 3] laser order, m, visibility int64
-    [14])}; unmatched_2d: annotations of the COCO form matched to no box."""
+    [14])}; unmatched_2d: annotations of the COCO form matched to no box; rectangles float64
+    [len(boxes), 4]: box_rectangles."""
 
     folder: FrameFolder
     image: np.ndarray
@@ -66,6 +67,7 @@ class OwnFrame:
     labels_2d: Dict[str, tuple]
     labels_3d: Dict[str, tuple]
     unmatched_2d: int
+    rectangles: np.ndarray
 
 
 def frame_folder(path):
@@ -185,8 +187,9 @@ def box_rectangles(boxes, calibration):
     return rectangles
 
 
-def _labels_2d(path, boxes, calibration, min_iou):
-    """({box id: (keypoints_2d, visibility)}, unmatched) of keypoints_2d.json at path."""
+def _labels_2d(path, boxes, calibration, rectangles, min_iou):
+    """({box id: (keypoints_2d, visibility)}, unmatched) of keypoints_2d.json at path;
+    rectangles: box_rectangles of boxes."""
     form, people = coco.read_keypoints_2d(path)
     _check_inside_image(path, people, calibration.image_size)
     if form == "ids":
@@ -195,7 +198,6 @@ def _labels_2d(path, boxes, calibration, min_iou):
             box = _box_of(person.box_id, by_id, labels, f"{path}: annotation {person.index}")
             labels[box.id] = (person.keypoints_2d, person.visibility)
         return labels, 0
-    rectangles = box_rectangles(boxes, calibration)
     iou = np.nan_to_num(coco.rectangle_iou([p.bbox_px for p in people], rectangles), nan=0.0)
     matches = coco.match_by_iou(iou, min_iou)
     labels = {boxes[b].id: (people[a].keypoints_2d, people[a].visibility)
@@ -220,8 +222,10 @@ def read_frame(folder, min_iou):
         raise FrameInputError(f"{image_path}: {error}") from None
     points = read_points(points_path)
     boxes = read_boxes(os.path.join(path, "boxes.json"))
+    rectangles = box_rectangles(boxes, calibration)
     labels_2d, unmatched = _labels_2d(os.path.join(path, KEYPOINTS_2D), boxes, calibration,
-                                      min_iou)
+                                      rectangles, min_iou)
     labels_3d_path = os.path.join(path, KEYPOINTS_3D)
     labels_3d = _labels_3d(labels_3d_path, boxes) if os.path.exists(labels_3d_path) else {}
-    return OwnFrame(folder, image, points, calibration, boxes, labels_2d, labels_3d, unmatched)
+    return OwnFrame(folder, image, points, calibration, boxes, labels_2d, labels_3d, unmatched,
+                    rectangles)
