@@ -334,6 +334,11 @@ def _no_keypoints(path):
     os.remove(os.path.join(path, "keypoints_2d.json"))
 
 
+def _long_box(path):
+    write_boxes(os.path.join(path, "boxes.json"),
+                [Box3D(np.array(CENTRES["a"]), np.array([12.0, 0.6, 1.8]), 0.0, "a")])
+
+
 def _keypoints_2d(annotations):
     def write(path):
         with open(os.path.join(path, "keypoints_2d.json"), "w") as f:
@@ -350,6 +355,8 @@ BAD_FRAMES = {
     "two points files": (_two_points_files, "bad: points: expected exactly one points.* file "
                                             "(.npy, .npz, .bin, .pcd, .ply), got points.bin, "
                                             "points.npy"),
+    "a box 12 m long": (_long_box, "bad/boxes.json: box 0: size: expected at most 10 m a side "
+                                   "(a person), got [12.0, 0.6, 1.8]"),
     "unknown box id": (_keypoints_2d([{"id": "zz", "keypoints": coco_person()}]),
                        "bad/keypoints_2d.json: annotation 0: id: expected the id of a box of "
                        "boxes.json ('a', 'b', 'c'), got \"zz\""),

@@ -174,6 +174,20 @@ def _check_inside_image(path, people, image_size):
                 f"{CAMERA_NAMES[joint]} at ({x:g}, {y:g})")
 
 
+def _check_plausible_boxes(path, boxes):
+    """FrameInputError naming a box that training would find implausible: a size above
+    schema.MAX_BOX_SIZE_M or a centre farther than schema.MAX_BOX_RANGE_M."""
+    for index, box in enumerate(boxes):
+        if np.any(box.size > schema.MAX_BOX_SIZE_M):
+            raise FrameInputError(f"{path}: box {index}: size: expected at most "
+                                  f"{schema.MAX_BOX_SIZE_M:g} m a side (a person), got "
+                                  f"{_shown(box.size.tolist())}")
+        if np.linalg.norm(box.center) > schema.MAX_BOX_RANGE_M:
+            raise FrameInputError(f"{path}: box {index}: center: expected within "
+                                  f"{schema.MAX_BOX_RANGE_M:g} m of the points' origin, got "
+                                  f"{_shown(box.center.tolist())}")
+
+
 def box_rectangles(boxes, calibration):
     """The rectangle of each box's projected corners [len(boxes), 4] (x_min, y_min, x_max,
     y_max, WOD px: the box/2d of its example), NaN for a box with no meaningful projection
@@ -208,9 +222,9 @@ def _labels_2d(path, boxes, calibration, rectangles, min_iou):
 def read_frame(folder, min_iou):
     """The OwnFrame of a FrameFolder (module docstring), 2D people matched to boxes at IoU >=
     min_iou. Raises FrameInputError (one line naming the file and the field) for a missing,
-    doubled or unreadable file, an image not of the calibration's size, an unknown box id,
-    keypoints of the wrong length or a labelled 2D point more than MAX_OUTSIDE_IMAGE_PX
-    outside the image."""
+    doubled or unreadable file, an image not of the calibration's size, a box larger or
+    farther than training accepts, an unknown box id, keypoints of the wrong length or a
+    labelled 2D point more than MAX_OUTSIDE_IMAGE_PX outside the image."""
     path = folder.path
     calibration = read_calibration(os.path.join(path, "calibration.json"))
     image_path = _one_file(path, "image", IMAGE_FORMATS)
@@ -221,7 +235,9 @@ def read_frame(folder, min_iou):
     except FrameInputError as error:
         raise FrameInputError(f"{image_path}: {error}") from None
     points = read_points(points_path)
-    boxes = read_boxes(os.path.join(path, "boxes.json"))
+    boxes_path = os.path.join(path, "boxes.json")
+    boxes = read_boxes(boxes_path)
+    _check_plausible_boxes(boxes_path, boxes)
     rectangles = box_rectangles(boxes, calibration)
     labels_2d, unmatched = _labels_2d(os.path.join(path, KEYPOINTS_2D), boxes, calibration,
                                       rectangles, min_iou)
