@@ -97,6 +97,7 @@ class Summary:
                 "sequences": 0} for split in schema.SPLITS})
 
     def total(self, key):
+        """The sum over the splits of counts[split][key] ("examples", "with_2d", ...)."""
         return sum(count[key] for count in self.counts.values())
 
     def lines(self):
@@ -115,6 +116,7 @@ class Summary:
         return lines
 
     def as_json(self):
+        """Everything but counts, JSON-ready (dataset.json's "summary")."""
         return {"frames": self.frames, "frames_skipped": list(self.frames_skipped),
                 "boxes": self.boxes, "boxes_skipped": dict(sorted(self.boxes_skipped.items())),
                 "unlabelled_boxes": self.unlabelled_boxes, "unmatched_2d": self.unmatched_2d}
@@ -170,6 +172,7 @@ def assign_splits(frame_folders, val_frac, test_frac, seed):
 
 
 def _frame_order(frame_folder):
+    """Frames by sequence, then timestamp (frames without one last), then folder name."""
     return (frame_folder.sequence, frame_folder.timestamp is None, frame_folder.timestamp or 0.0,
             frame_folder.name)
 
