@@ -1,6 +1,6 @@
 """Predict 3D keypoints with a trained HUM3DIL model (default: the shipped one).
 
-  python predict.py --demo --out demo
+  python predict.py --demo --out demo [--rig RIG]
   python predict.py --image IMG --points PTS --calibration CAL.json --boxes BOXES.json --out OUT
   python predict.py --data DIR --split test --n 8 --out OUT
 
@@ -17,13 +17,14 @@ quiet_start(__name__)
 import argparse  # noqa: E402
 import os  # noqa: E402
 
-from hum3dil_tf import cli  # noqa: E402
+from hum3dil_tf import cli, rigs  # noqa: E402
 from hum3dil_tf.data import schema  # noqa: E402
 from hum3dil_tf.frames import FrameInputError  # noqa: E402
 from hum3dil_tf.frames.points import POINT_FORMATS  # noqa: E402
 from hum3dil_tf.predict import ModelFileError, Predictor, modes  # noqa: E402
 
-USER_ERRORS = (FileNotFoundError, FrameInputError, ModelFileError, schema.DatasetError)
+USER_ERRORS = (FileNotFoundError, FrameInputError, ModelFileError, schema.DatasetError,
+               rigs.RigFileError)
 OWN_FRAME_FLAGS = ("image", "points", "calibration", "boxes")
 
 
@@ -39,6 +40,11 @@ def make_parser():
                       help="a generated frame (full image, all its points, several "
                            "pedestrians), written as own-frame files, then predicted")
     mode.add_argument("--seed", type=int, default=0, help="with --demo: the frame's seed")
+    mode.add_argument("--rig", help="with --demo: the rig it is seen through, a shipped one "
+                                    f"({', '.join(rigs.SHIPPED_RIGS)}) or a rig file "
+                                    "(docs/own_rig.md; default waymo)")
+    mode.add_argument("--camera", metavar="NAME",
+                      help="with --demo: the rig camera of the image (default: its first)")
     mode.add_argument("--image", type=cli.existing_file, help="the full camera image (PNG, JPEG)")
     mode.add_argument("--points", type=cli.existing_file,
                       help=f"LiDAR points [N, >=3], x, y, z first, m ({', '.join(POINT_FORMATS)})")
@@ -61,6 +67,9 @@ def parse_args(parser, argv=None):
     if chosen != 1:
         parser.error("expected one mode: --demo, or --image --points --calibration --boxes, "
                      "or --data")
+    for flag in ("rig", "camera"):
+        if getattr(args, flag) and not args.demo:
+            parser.error(f"argument --{flag}: only with --demo")
     if own and len(own) < len(OWN_FRAME_FLAGS):
         missing = [f"--{name}" for name in OWN_FRAME_FLAGS if name not in own]
         parser.error(f"one's own frame needs {', '.join(missing)} too")
@@ -80,9 +89,14 @@ def main(argv=None):
     parser = make_parser()
     args = parse_args(parser, argv)
     try:
+        if args.demo:  # a bad rig or camera is named before the model loads
+            rig = rigs.read_rig(args.rig or "waymo")
+            if args.camera:
+                rig.camera(args.camera)
         predictor = Predictor(args.model)
         if args.demo:
-            files, predictions, error_cm = modes.demo(predictor, args.out, args.seed)
+            files, predictions, error_cm = modes.demo(predictor, args.out, args.seed, rig,
+                                                      args.camera)
             print(f"demo frame: {os.path.dirname(files['image'])} "
                   f"({', '.join(os.path.basename(path) for path in files.values())})")
             _print_boxes(predictions)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import tensorflow as tf
 
-from hum3dil_tf import camera, geometry_np, keypoints, rig as rig_lib
+from hum3dil_tf import camera, geometry_np, keypoints, rig as rig_lib, rigs
 from hum3dil_tf.data import schema, show
 from hum3dil_tf.data.synthetic import (__main__ as cli, bicycle, body, camera_rays, ego,
                                        generator, labels, lidar, materials, raycast)
@@ -150,7 +150,7 @@ def test_keypoints_project_onto_the_body_and_points_onto_the_crop(dataset):
 
 def test_mean_points_fall_with_distance():
     """A standing person straight ahead, ground and laser only: fewer points farther away."""
-    rig = rig_lib.load_rig()
+    rig = rigs.read_rig("waymo")
     rng = np.random.default_rng(0)
     posed = body.build_body(body.sample_subject(rng), body.Pose("standing", angles={}))
     grey = materials.Material("plain", np.ones((1, 3)), np.zeros((1, 4)))
@@ -159,7 +159,8 @@ def test_mean_points_fall_with_distance():
     for distance in (4.0, 8.0, 16.0, 32.0):
         person = body.placed(posed, np.pi, [distance + 4.0, 0.0, 0.0])
         box = generator._box_3d(posed, np.pi, np.array([distance + 4.0, 0.0, 0.0]))
-        counts.append(len(lidar.scan(person.solids() + [ground], rig["lasers"], box, [0], 0.15)))
+        counts.append(len(lidar.scan(person.solids() + [ground], list(rig.lidars.values()), box,
+                                     [0], 0.15)))
     assert all(a > b for a, b in zip(counts, counts[1:])), counts
     assert counts[-1] > 10
 
@@ -175,12 +176,12 @@ def test_points_fall_with_distance_in_the_dataset(dataset):
 
 def _shoulder_pixels(heading):
     """Image u of the left and right shoulder of a person 8 m ahead of FRONT, turned to heading."""
-    rig = rig_lib.load_rig()
+    front = rigs.read_rig("waymo").camera("FRONT")
     posed = body.build_body(body.sample_subject(np.random.default_rng(1)),
                             body.Pose("standing", angles={}))
     person = body.placed(posed, heading, [10.0, 0.0, 0.0])
-    calib = generator.calibration(rig, "FRONT")
-    meta = ego.image_metadata(rig, "FRONT", ego.Ego(0.0, 0.0, 0.0))
+    calib = front.calibration()
+    meta = ego.image_metadata(front, ego.Ego(0.0, 0.0, 0.0))
     uv, _, valid = camera.project_points(person.camera_keypoints(), calib, meta)
     assert valid.numpy().all()
     names = keypoints.CAMERA_NAMES
@@ -249,12 +250,13 @@ def test_default_mix_is_whkp():
 
 
 def test_pixel_rays_invert_project_points():
-    rig = rig_lib.load_rig()
+    rig = rigs.read_rig("waymo")
     rng = np.random.default_rng(0)
     motion = ego.Ego(speed_mps=15.0, yaw_rate_rad_s=0.3, heading_rad=0.4)
     for name in ("FRONT", "SIDE_LEFT"):
-        calib = generator.calibration(rig, name)
-        meta = ego.to_global(ego.image_metadata(rig, name, motion), ego.sample_global_offset(rng))
+        calib = rig.camera(name).calibration()
+        meta = ego.to_global(ego.image_metadata(rig.camera(name), motion),
+                             ego.sample_global_offset(rng))
         u = rng.uniform(0, calib["width"], 50)
         v = rng.uniform(0, calib["height"], 50)
         origins, directions = camera_rays.pixel_rays(u, v, calib, meta)
@@ -361,13 +363,12 @@ def test_a_failing_example_ends_the_generation_with_its_cause(tmp_path):
 
 
 def test_a_worker_that_cannot_start_reports_why(monkeypatch):
-    def broken_rig():
-        raise OSError("wod_rig.json: unreadable")
+    def broken_rig(name):
+        raise OSError(f"{name}: unreadable")
 
-    monkeypatch.setattr(generator, "_RIG", None)
     monkeypatch.setattr(generator, "_INIT_ERROR", None)
-    monkeypatch.setattr(generator.rig_lib, "load_rig", broken_rig)
-    generator._init_worker()
+    monkeypatch.setattr(generator, "load_rig", broken_rig)
+    generator._init_worker("wod_rig.json")
     spec = generator.plan(1, 0, CONFIG)[0]
     with pytest.raises(generator.GenerationError,
                        match="worker failed to start: OSError: wod_rig.json: unreadable"):

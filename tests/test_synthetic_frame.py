@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from hum3dil_tf import keypoints, rig as rig_lib
+from hum3dil_tf import keypoints, rig as rig_lib, rigs
 from hum3dil_tf.data.synthetic import camera_rays, frame as frame_lib, render
 from hum3dil_tf.frames import boxes as boxes_lib, calibration as calibration_lib, points
 
@@ -116,7 +116,7 @@ def test_pixel_rays_project_back_onto_their_pixels_through_the_calibration(frame
     pixel coordinates, its centre, so a point anywhere on such a ray projects to (i, j), its
     centre in OpenCV's, through the frame's calibration."""
     rig = rig_lib.load_rig()
-    calib, meta = frame_lib.front_camera(rig, SCALE)
+    calib, meta = frame_lib.still_camera(rigs.read_rig("waymo").camera("FRONT"), SCALE)
     u_px, v_px = np.meshgrid(np.linspace(0.5, 479.5, 9), np.linspace(0.5, 319.5, 7))
     origins, directions = camera_rays.pixel_rays(u_px.ravel(), v_px.ravel(), calib, meta)
     for depth_m in (2.0, 10.0, 60.0):
@@ -157,7 +157,7 @@ def test_the_points_are_in_the_top_lidar_frame(frame):
     centres = np.array([box.center for box in frame.boxes]) @ top[:3, :3].T + top[:3, 3]
     assert np.all(centres[:, 0] > 5) and np.all(np.abs(centres[:, 1]) < centres[:, 0])
     # The calibration composed with the TOP extrinsic is the FRONT camera's own.
-    calib, _ = frame_lib.front_camera(rig, SCALE)
+    calib, _ = frame_lib.still_camera(rigs.read_rig("waymo").camera("FRONT"), SCALE)
     front = calibration_lib.calibration_from_dict(calib)
     np.testing.assert_allclose(frame.calibration.T_camera_from_points,
                                front.T_camera_from_points @ top, atol=1e-9)

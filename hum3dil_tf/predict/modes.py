@@ -131,13 +131,14 @@ def dataset(predictor, data_dir, split, count, out_dir):
     return None if error_m is None else metrics.CM_PER_M * error_m
 
 
-def demo(predictor, out_dir, seed=0):
-    """Writes a generated frame as own-frame files into OUT/frame/ and predicts on them
+def demo(predictor, out_dir, seed=0, rig=None, camera=None):
+    """Writes a generated frame, seen through rig (a rigs.Rig; None: the Waymo rig) and its
+    camera (None: its first), as own-frame files into OUT/frame/ and predicts on them
     (own_frame, labels drawn beside). Returns (the files, the BoxPredictions, the MPJPE 3D in
     cm of the predicted boxes against the generator's joints)."""
     from hum3dil_tf.data.synthetic import frame as synthetic_frame  # only the demo needs it
 
-    frame = synthetic_frame.make_frame(seed)
+    frame = synthetic_frame.make_frame(seed, rig=rig, camera=camera)
     files = synthetic_frame.write_frame(os.path.join(out_dir, "frame"), frame)
     with open(files["labels"], encoding="utf-8") as f:
         labels = {key: np.asarray(value["keypoints_3d"]) for key, value in json.load(f).items()}
