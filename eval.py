@@ -15,7 +15,7 @@ import os  # noqa: E402
 
 from hum3dil_tf import atomic_file, box_noise_curve, cli, evaluation, report  # noqa: E402
 from hum3dil_tf.config import PRESETS, get_preset  # noqa: E402
-from hum3dil_tf.data import records, schema  # noqa: E402
+from hum3dil_tf.data import pipeline, records, schema  # noqa: E402
 from hum3dil_tf.data.box_noise import FLAG_FORMAT, BoxNoise  # noqa: E402
 from hum3dil_tf.data.default_data import DEFAULT_DATA_DIR  # noqa: E402
 from hum3dil_tf.json_file import write_json  # noqa: E402
@@ -33,9 +33,10 @@ def make_parser():
     source.add_argument("--checkpoint", type=cli.existing_file, help="a .keras model file")
     source.add_argument("--run", type=cli.existing_folder,
                         help="a run folder (uses RUN/best.keras)")
-    parser.add_argument("--data", type=cli.existing_folder,
+    parser.add_argument("--data", type=cli.existing_folder, action="append",
                         help=f"dataset folder (default: the run's, else "
-                             f"{DEFAULT_DATA_DIR})")
+                             f"{DEFAULT_DATA_DIR}); given more than once, each is reported "
+                             "apart, then all together")
     parser.add_argument("--baseline", action="store_true",
                         help="evaluate the mean training pose placed in each box instead")
     parser.add_argument("--preset", choices=sorted(PRESETS),
@@ -79,6 +80,10 @@ def parse_args(parser, argv=None):
     args = parser.parse_args(argv)
     if args.baseline and (args.checkpoint or args.run):
         parser.error("argument --baseline: not allowed with --checkpoint or --run")
+    if args.baseline and len(args.data or []) > 1:
+        parser.error("argument --baseline: one --data only (the mean pose is its train "
+                     "split's)")
+    cli.check_distinct_folders(parser, "--data", args.data or [])
     if args.preset and not args.baseline:
         parser.error("argument --preset: only with --baseline (a model has its own config)")
     if args.json and args.predictions and os.path.abspath(args.json) == os.path.abspath(
@@ -104,46 +109,59 @@ def main(argv=None):
     try:
         check_outputs(args)
         if args.baseline:
-            data_dir = args.data or DEFAULT_DATA_DIR
+            data_dirs = args.data or [DEFAULT_DATA_DIR]
             splits = dict.fromkeys([args.split, "train"])  # the mean pose is the train split's
-            _check_labels(args.labels, data_dir)
-            count = records.count_splits(data_dir, splits, args.strict)[args.split]
+            _check_labels(args.labels, data_dirs)
+            counts = [records.count_splits(data_dirs[0], splits, args.strict)[args.split]]
 
-            def predict(box_noise):
-                return evaluation.mean_pose_baseline(
-                    data_dir, args.split, get_preset(args.preset or BASELINE_PRESET),
-                    args.batch_size, box_noise, args.labels)
-            title = f"mean-pose baseline on {data_dir}/{args.split}"
-            examples = None  # no gallery: the same pose in every box
+            def predict_each(box_noise):
+                return [evaluation.mean_pose_baseline(
+                    data_dirs[0], args.split, get_preset(args.preset or BASELINE_PRESET),
+                    args.batch_size, box_noise, args.labels)]
+            titles = [f"mean-pose baseline on {data_dirs[0]}/{args.split}"]
+            readers = None  # no gallery: the same pose in every box
         else:
             if args.checkpoint:
                 run, checkpoint = None, args.checkpoint
             else:
                 run = Run(args.run) if args.run else Run.newest()
                 checkpoint = run.best_path
-            data_dir = args.data or (run.data_dir() if run else DEFAULT_DATA_DIR)
-            _check_labels(args.labels, data_dir)
-            count = records.count_splits(data_dir, [args.split], args.strict)[args.split]
+            data_dirs = args.data or (run.data_dirs() if run else [DEFAULT_DATA_DIR])
+            _check_labels(args.labels, data_dirs)
+            counts = [records.count_splits(data_dir, [args.split], args.strict)[args.split]
+                      for data_dir in data_dirs]
             model = load_model(checkpoint)
 
-            def predict(box_noise):
-                return evaluation.predict_split(model, data_dir, args.split, args.batch_size,
-                                                box_noise, args.labels)
-            title = f"{checkpoint} on {data_dir}/{args.split}"
-            examples = report.split_reader(data_dir, args.split, model.config,
+            def predict_each(box_noise):
+                return [evaluation.predict_split(model, data_dir, args.split, args.batch_size,
+                                                 box_noise, args.labels)
+                        for data_dir in data_dirs]
+            titles = [f"{checkpoint} on {data_dir}/{args.split}" for data_dir in data_dirs]
+            if len(data_dirs) > 1:
+                titles.append(f"{checkpoint} on all of {', '.join(data_dirs)} ({args.split})")
+            readers = [report.split_reader(data_dir, args.split, model.config,
                                            args.batch_size, args.box_noise)
-        predictions = predict(args.box_noise)
-        curve = _noise_curve(args, predict, predictions)
+                       for data_dir in data_dirs]
+        parts = predict_each(args.box_noise)
+        predictions = evaluation.concatenate(parts)
+        curve = _noise_curve(args, lambda noise: evaluation.concatenate(predict_each(noise)),
+                             predictions)
         if args.box_noise:
-            title += f" with box noise {args.box_noise.text()}"
-        _report(args, predictions, title, count, examples, curve)
+            titles = [f"{title} with box noise {args.box_noise.text()}" for title in titles]
+        blocks = list(zip(pipeline.source_names(data_dirs), data_dirs, titles, counts, parts,
+                          readers or [None] * len(parts)))
+        if len(parts) > 1:
+            blocks.append((None, None, titles[-1], records.total(counts), predictions,
+                           report.concatenated_reader(readers, [len(p["id"]) for p in parts])))
+        _report(args, blocks, predictions, curve)
     except USER_ERRORS as error:
         cli.exit_with_error(parser, error)
 
 
-def _check_labels(labels, data_dir):
+def _check_labels(labels, data_dirs):
     if labels == "clean":
-        evaluation.check_clean_labels(data_dir)
+        for data_dir in data_dirs:
+            evaluation.check_clean_labels(data_dir)
 
 
 def _noise_curve(args, predict, predictions):
@@ -156,19 +174,33 @@ def _noise_curve(args, predict, predictions):
     return box_noise_curve.measure(predict, levels, known={done: predictions})
 
 
-def _report(args, predictions, title, count, examples, curve):
-    summary = dict(evaluation.summarize(predictions), records=count.as_dict(),
-                   labels=args.labels)
-    if args.box_noise:
-        summary["box_noise"] = dataclasses.asdict(args.box_noise)
+def _report(args, blocks, predictions, curve):
+    """Prints a block (title, records line, table) for each (source name, data folder, title,
+    RecordCount, predictions, split_reader or None) of blocks: one per data folder, then,
+    with several, one for them all (name and folder None); the curve after the last.
+    --json holds the last block's summary and, with several folders, theirs under "sources"
+    ({name: summary with its "data" folder}); --predictions all predictions; --out the last
+    block's report.md and, with several folders, each one's in out/<name>/."""
+    sources = {}
+    for name, folder, title, count, part, examples in blocks:
+        summary = dict(evaluation.summarize(part), records=count.as_dict(), labels=args.labels)
+        if args.box_noise:
+            summary["box_noise"] = dataclasses.asdict(args.box_noise)
+        title = f"{title}, {args.labels} labels"
+        print(title)
+        print(count.summary())
+        print(report.format_table(summary))
+        if folder is not None and len(blocks) > 1:
+            sources[name] = dict(summary, data=folder)
+            if args.out:
+                path = report.write_report(os.path.join(args.out, name), part, summary,
+                                           title, examples)
+                print(f"report: {path}")
     if curve:
         summary["box_noise_curve"] = curve
-    title = f"{title}, {args.labels} labels"
-    print(title)
-    print(count.summary())
-    print(report.format_table(summary))
-    if curve:
         print(box_noise_curve.format_table(curve))
+    if sources:
+        summary["sources"] = sources
     if args.json:
         write_json(args.json, summary)
     if args.predictions:

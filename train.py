@@ -26,9 +26,10 @@ def make_parser():
     cli.add_config_flags(parser, configs.TrainConfig, cli.TRAIN_FLAGS)
     cli.add_config_flags(parser, configs.DataConfig, cli.DATA_FLAGS)
     parser.add_argument("--preset", choices=sorted(configs.PRESETS), default="paper")
-    parser.add_argument("--data", type=cli.existing_folder,
+    parser.add_argument("--data", type=cli.existing_folder, action="append",
                         help=f"dataset folder (default: {default_data.DEFAULT_DATA_DIR}, "
-                             "generated on first use)")
+                             "generated on first use); given more than once, every batch "
+                             "draws from them all (--data-weights)")
     parser.add_argument("--out", type=cli.folder_to_write, help="run folder (default: runs/<time>)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --out from its last checkpoint")
@@ -70,8 +71,10 @@ def parse_args(parser, argv=None):
     flags = {**cli.TRAIN_FLAGS, **cli.DATA_FLAGS}
     train_config = cli.config_from_flags(parser, configs.TrainConfig, args, flags)
     data_config = cli.config_from_flags(parser, configs.DataConfig, args, flags)
+    cli.check_distinct_folders(parser, "--data", args.data or [])
     with cli.flag_errors(parser, flags):
         configs.check_batch_mix(train_config, data_config)
+        configs.check_data_weights(data_config, len(args.data or [None]))
     model_config = configs.get_preset(args.preset).seeded_from(train_config)
     if data_config.point_buckets > model_config.max_points:
         parser.error(f"argument --point-buckets: expected at most the {args.preset} preset's "

@@ -10,6 +10,7 @@ import dataclasses
 import math
 import os
 import sys
+import typing
 import urllib.parse
 
 # TrainConfig and DataConfig field -> (its flag, help): the one spelling of the training flags
@@ -39,6 +40,10 @@ DATA_FLAGS = {
     "augment": ("--augment", "flip / point jitter / colour jitter (not in the paper)"),
     "cache_examples": ("--cache-examples", "decode the train split once and hold it in memory "
                                            "(faster steps on a CPU; needs the RAM)"),
+    "data_weights": ("--data-weights", "with several --data, one weight each, in order, e.g. "
+                                       "0.7,0.3: the share of each in the 3D part and in the "
+                                       "2D part of every batch (default: each in proportion "
+                                       "to its examples of that kind)"),
 }
 
 
@@ -90,6 +95,17 @@ def folder_to_write(text):
     return text
 
 
+def check_distinct_folders(parser, flag, folders):
+    """Ends the CLI naming flag when two of folders (its values) are the same folder."""
+    seen = {}
+    for folder in folders:
+        real = os.path.realpath(folder)
+        if real in seen:
+            parser.error(f"argument {flag}: {folder} is given twice (as {seen[real]}); "
+                         "give each folder once")
+        seen[real] = folder
+
+
 def file_to_write(suffix=None):
     """A type for the path of a file to write: its folder exists, it is not a folder, and it
     ends with suffix (when given)."""
@@ -108,15 +124,32 @@ def file_to_write(suffix=None):
 def add_config_flags(parser, config_class, flags):
     """Adds to parser a flag for each field of the dataclass config_class that flags
     ({field: (flag, help)}) names: the field is the flag's dest, and its type and default come
-    from the dataclass (a bool field is a switch, off by default)."""
+    from the dataclass (a bool field is a switch, off by default; a Tuple[X, ...] field takes
+    its items separated by commas, comma_list)."""
     for field in dataclasses.fields(config_class):
         if field.name in flags:
             flag, help = flags[field.name]
             if field.type is bool:
                 parser.add_argument(flag, dest=field.name, action="store_true", help=help)
+            elif typing.get_origin(field.type) is tuple:
+                parser.add_argument(flag, dest=field.name,
+                                    type=comma_list(typing.get_args(field.type)[0]),
+                                    default=field.default, help=help)
             else:
                 parser.add_argument(flag, dest=field.name, type=field.type,
                                     default=field.default, help=help)
+
+
+def comma_list(item_type):
+    """A type for items of item_type separated by commas ("0.7,0.3"), as a tuple."""
+    def check(text):
+        try:
+            return tuple(item_type(item) for item in text.split(","))
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected {item_type.__name__} values separated by commas, got {text!r}"
+            ) from None
+    return check
 
 
 def train_flags(*fields, **helps):

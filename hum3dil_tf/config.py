@@ -178,6 +178,10 @@ class DataConfig(_JsonConfig):
     # Decode the train split once and hold it in memory (data.batching.ExampleCache): faster
     # steps where decoding competes with training for the CPU; off for splits too big for RAM.
     cache_examples: bool = False
+    # With several dataset folders (train.py --data A --data B), the weight of each, in
+    # order, in the 3D-labelled and in the 2D-only part of every batch; () draws each in
+    # proportion to its examples of that kind (data.batching.source_weights).
+    data_weights: Tuple[float, ...] = ()
 
     def __post_init__(self):
         _check_integers(self, ("point_buckets",))
@@ -186,6 +190,13 @@ class DataConfig(_JsonConfig):
             ("point_buckets", self.point_buckets >= 0,
              "an integer >= 0 (0: batches padded to max_points)"),
         ))
+        weights = self.data_weights
+        # Written so that NaN fails (its comparisons are all False).
+        if not (all(isinstance(w, (int, float)) and not isinstance(w, bool)
+                    and 0 <= w < float("inf") for w in weights)
+                and (not weights or sum(weights) > 0)):
+            raise ValueError(f"data_weights: expected finite numbers >= 0, not all 0, got "
+                             f"{','.join(map(str, weights))}")
 
 
 def check_batch_mix(train_config, data_config):
@@ -209,6 +220,15 @@ def check_batch_mix(train_config, data_config):
             f"frac_3d: expected at least 1 2D-only example in every batch, {got} of "
             f"{batch_size}; use frac_3d < 1 - 0.5 / batch_size "
             f"({1 - 0.5 / batch_size:.3g}), a larger batch_size (--batch-size) or frac_3d 1")
+
+
+def check_data_weights(data_config, num_sources):
+    """ValueError naming data_weights unless it is () or holds one weight per dataset folder
+    (num_sources of them)."""
+    weights = data_config.data_weights
+    if weights and len(weights) != num_sources:
+        raise ValueError(f"data_weights: expected one weight per data folder ({num_sources}), "
+                         f"got {len(weights)}: {','.join(map(str, weights))}")
 
 
 def _check_integers(config, fields):

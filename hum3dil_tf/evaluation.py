@@ -2,7 +2,8 @@
 
 `predict_split` runs the model (hum3dil_tf.run.load_model) over one ordered pass of a split
 and returns per-example arrays (PREDICTION_KEYS, the keys of the --predictions .npz);
-`summarize` turns them into numbers (metrics.summarize), over all examples and per class.
+`summarize` turns them into numbers (metrics.summarize), over all examples and per class;
+`concatenate` joins those of several data folders.
 They are scored against one of LABELS: the `annotated` labels (as WOD evaluates) or the
 `clean` ones, the exact labels that synthetic data with annotation error keeps beside them
 (`check_clean_labels`). The report with its figures is hum3dil_tf.report's;
@@ -90,6 +91,13 @@ def _concatenate(parts, data_dir, split):
     if not parts:
         raise EvaluationError(f"{data_dir}/{split}: the split holds no readable example")
     return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+
+
+def concatenate(predictions):
+    """The arrays of several predict_split (or mean_pose_baseline) results, a list, one
+    after the other: those of the splits of several data folders, as one."""
+    return {key: np.concatenate([part[key] for part in predictions])
+            for key in predictions[0]}
 
 
 def summarize(predictions):

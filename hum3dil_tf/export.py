@@ -382,12 +382,13 @@ def export(checkpoint=None, run=None, export_root=DEFAULT_EXPORT_ROOT, name="hum
     """Exports a trained model (load_model's checkpoint or run; with neither, the newest run
     under runs/, hum3dil_tf.run.Run.newest) as
     export_root/name/<version>/ and, with onnx, export_root/name/<version>.onnx checked
-    against TensorFlow on check_batches (data defaults to the run's data folder).
+    against TensorFlow on check_batches (data defaults to the run's first data folder).
     precision (config.PRECISIONS): the SavedModel's dtype policy, whatever the checkpoint's;
     a mixed_bfloat16 one is checked against float32 (precision_change). quantize "int8" (with
     onnx): also export_root/name/<version>.int8.onnx (quantize_onnx), checked against the
     float32 ONNX file. ONNX is converted from a float32 SavedModel only.
-    Returns a report dict. Raises ExportError for a bad name, version, precision or
+    Returns a report dict; exported from a run folder with a config.json, its "trained_on"
+    lists the run's data folders. Raises ExportError for a bad name, version, precision or
     checkpoint or an export root that cannot be written, FileNotFoundError for a missing
     checkpoint, FileExistsError for an existing version without force, and ValueError,
     after removing the file, when ONNX Runtime differs from TensorFlow by more than
@@ -405,10 +406,15 @@ def export(checkpoint=None, run=None, export_root=DEFAULT_EXPORT_ROOT, name="hum
                                          force)
     report = {"saved_model": saved_model_dir, "signature": signature.SIGNATURE_NAME,
               "precision": precision}
+    if run is not None and runs.Run(run).exists():
+        try:
+            report["trained_on"] = runs.Run(run).data_dirs()
+        except runs.RunError as error:
+            raise ExportError(str(error)) from error
     if precision == "float32" and not onnx:
         return report
-    if data is None and run is not None:
-        data = runs.Run(run).data_dir()
+    if data is None and "trained_on" in report:
+        data = report["trained_on"][0]
     batches = check_batches(model.config, data, num_examples)
     variant = precision != "float32" or quantize
     examples = rows.read_examples(data, "test", num_examples) if data and variant else None

@@ -1,6 +1,10 @@
 """The model card of a shipped model, written from its metrics.json record
 (hum3dil_tf.pretrained.make): `python -m hum3dil_tf.model_card DIR` rewrites DIR/MODEL_CARD.md
-from DIR/metrics.json."""
+from DIR/metrics.json.
+
+The record's provenance names its training data as `data` (the command that made it, or the
+folder) with `data_counts` (its dataset.json counts), or, for a model trained on several
+data folders, as lists of both in the same order; the card names each."""
 
 import json
 import os
@@ -45,15 +49,31 @@ def _counts(counts):
     return "examples: " + ", ".join(parts)
 
 
-def _people(counts):
-    """Who the training data held, from dataset.json's counts: pedestrians only (data of
-    generator version 1, before the cyclist class, or no cyclist drawn), or how many of its
-    training examples are cyclists; and the person the model is for."""
-    train = counts.get("train", {})
-    if not train.get("cyclists"):
+def _sources(provenance):
+    """[(data, its dataset.json counts)] of the training data folders of a provenance
+    (module docstring)."""
+    if isinstance(provenance["data"], str):
+        return [(provenance["data"], provenance["data_counts"])]
+    return list(zip(provenance["data"], provenance["data_counts"]))
+
+
+def _people(sources):
+    """Who the training data held, from the sources' dataset.json counts: pedestrians only
+    (data of generator version 1, before the cyclist class, or no cyclist drawn), or how many
+    of its training examples are cyclists; and the person the model is for."""
+    trains = [counts.get("train", {}) for _, counts in sources]
+    cyclists = sum(train.get("cyclists", 0) for train in trains)
+    if not cyclists:
         return "pedestrians only", "a pedestrian"
-    return (f"pedestrians and cyclists ({train['cyclists']:,} of {train['examples']:,} training "
-            "examples cyclists)", "a pedestrian or cyclist")
+    examples = sum(train.get("examples", 0) for train in trains)
+    return (f"pedestrians and cyclists ({cyclists:,} of {examples:,} training examples "
+            "cyclists)", "a pedestrian or cyclist")
+
+
+def _data_step(sources):
+    """The card's line on the training data: each source and its counts."""
+    named = "; ".join(f"`{data}` ({_counts(counts)})" for data, counts in sources)
+    return f"data: {named}" if len(sources) == 1 else f"data, {len(sources)} folders: {named}"
 
 
 def _exported(exported):
@@ -69,7 +89,7 @@ def render(record):
     """The card's Markdown text."""
     p, test = record["provenance"], record["test"]
     ratio = test["model"]["mpjpe_3d_cm"] / test["mean_pose"]["mpjpe_3d_cm"]
-    people, person = _people(p["data_counts"])
+    people, person = _people(_sources(p))
     return f"""# hum3dil-synthetic
 
 HUM3DIL, the `small` preset ({p['parameters']:,} parameters), trained on synthetic WOD-like
@@ -98,7 +118,7 @@ does not allow shipping weights trained on it).
 
 One command from a fresh clone, all seeds fixed: `{p['made_by']}`. It runs:
 
-1. data: `{p['data']}` ({_counts(p['data_counts'])});
+1. {_data_step(_sources(p))};
 2. training: `{p['train']}` (best validation epoch: {p['best_epoch']});
 3. evaluation: `{p['evaluate']}`, and `python eval.py --baseline --split test --data DATA`;
 4. export of the best checkpoint as `1/` and the `.keras` file.

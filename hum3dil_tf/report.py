@@ -94,6 +94,21 @@ def split_reader(data_dir, split, config, batch_size=32, box_noise=None):
     return read
 
 
+def concatenated_reader(readers, sizes):
+    """A reader as split_reader's over several splits predicted one after the other
+    (evaluation.concatenate): readers, the split_reader of each, and sizes, their examples;
+    index i of the whole is index i - (the examples before) of its own split."""
+    def read(indices):
+        found, start = {}, 0
+        for reader, size in zip(readers, sizes):
+            own = [int(i) - start for i in indices if start <= int(i) < start + size]
+            if own:
+                found.update({start + i: shown for i, shown in reader(own).items()})
+            start += size
+        return found
+    return read
+
+
 def _crops_and_points(x, config):
     """The batch's crops (uint8) and its real points that land in the image, in crop pixels
     and depth (m)."""

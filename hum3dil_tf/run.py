@@ -2,9 +2,10 @@
 
 Layout (RUN = train.py --out):
   RUN/config.json                 {"model": ModelConfig fields, "train": TrainConfig fields,
-                                   "data_config": DataConfig fields, "data": absolute data
-                                   folder, "strategy": name}; one written before DataConfig
-                                   reads as this (with_current_sections)
+                                   "data_config": DataConfig fields, "data": [absolute data
+                                   folders, in --data's order], "strategy": name}; one
+                                   written before DataConfig, or with one data folder as a
+                                   string, reads as this (with_current_sections)
   RUN/checkpoints/epoch-NNN.keras the HUM3DILTask (network, optimizer state) after epoch
                                   NNN (1-based)
   RUN/best.keras                  a copy of the checkpoint with the lowest validation MPJPE
@@ -35,6 +36,7 @@ import keras
 
 from hum3dil_tf import atomic_file
 from hum3dil_tf.config import DataConfig
+from hum3dil_tf.data.pipeline import folders
 from hum3dil_tf.losses import HUM3DILLoss
 from hum3dil_tf.model import HUM3DIL
 from hum3dil_tf.task import HUM3DILTask
@@ -47,7 +49,7 @@ MONITOR = "val_mpjpe_3d_cm"  # best.keras has the lowest value of this history c
 RESUMABLE_FIELDS = ("epochs",)
 # Fields added after runs were written, with the value those runs trained with.
 ADDED_TRAIN_FIELDS = {"lr_schedule": "exponential", "warmup_steps": 0}
-ADDED_DATA_FIELDS = {"cache_examples": False}
+ADDED_DATA_FIELDS = {"cache_examples": False, "data_weights": []}
 # The DataConfig fields, which runs written before DataConfig hold in their "train" section.
 DATA_FIELDS = tuple(field.name for field in dataclasses.fields(DataConfig))
 SECTIONS = ("model", "train", "data_config")  # config.json's sections of config fields
@@ -207,8 +209,9 @@ class Run:
     # config.json
 
     def read_config(self):
-        """config.json as a dict in this version's layout (module docstring); RunError naming
-        the file when absent or unreadable."""
+        """config.json as a dict in this version's layout (module docstring: a data folder
+        written as a string reads as the list of it); RunError naming the file when absent or
+        unreadable."""
         if not self.exists():
             raise RunError(f"{self.config_path}: no such file; {self.path} is not a training "
                            "run folder")
@@ -219,29 +222,35 @@ class Run:
             raise RunError(f"{self.config_path}: not valid JSON ({error})") from error
         if isinstance(stored, dict):
             stored = with_current_sections(stored)
+            if isinstance(stored.get("data"), str):  # one folder, written before several
+                stored["data"] = [stored["data"]]
+        data = stored.get("data") if isinstance(stored, dict) else None
         if not (isinstance(stored, dict) and all(isinstance(stored.get(section), dict)
                                                  for section in SECTIONS)
-                and isinstance(stored.get("data"), str)):
+                and isinstance(data, list) and data
+                and all(isinstance(folder, str) for folder in data)):
             raise RunError(f"{self.config_path}: expected an object with model, train and "
-                           "data_config (objects) and data (a folder)")
+                           "data_config (objects) and data (a folder, or a list of them)")
         return stored
 
-    def data_dir(self):
-        """The data folder this run was trained on (config.json)."""
+    def data_dirs(self):
+        """The data folders this run was trained on, in --data's order (config.json)."""
         return self.read_config()["data"]
 
     @staticmethod
     def config(model_config, train_config, data_config, data_dir, strategy_name):
-        """What config.json holds for these settings, as JSON reads it back."""
+        """What config.json holds for these settings, as JSON reads it back; data_dir: a data
+        folder, or a list of them."""
         return {"model": model_config.to_dict(), "train": train_config.to_dict(),
-                "data_config": data_config.to_dict(), "data": os.path.abspath(data_dir),
+                "data_config": data_config.to_dict(),
+                "data": [os.path.abspath(folder) for folder in folders(data_dir)],
                 "strategy": strategy_name}
 
     def check_resume(self, config):
         """RunError naming every setting of config (Run.config) that differs from the run's
         config.json: a ModelConfig, TrainConfig or DataConfig field (but a RESUMABLE_FIELDS
-        one that grows) or the data folder. The strategy may change (it decides where, not
-        what, the run computes)."""
+        one that grows) or the list of data folders (--data: the same folders in the same
+        order). The strategy may change (it decides where, not what, the run computes)."""
         stored = self.read_config()
         differences = []
         for section in SECTIONS:
@@ -258,7 +267,8 @@ class Run:
                     note = "; --resume adds epochs, never removes them" if shrinks else ""
                     differences.append(f"{section}.{name} {new} (the run's: {old}{note})")
         if stored["data"] != config["data"]:
-            differences.append(f"data {config['data']} (the run's: {stored['data']})")
+            differences.append(f"data (--data) {', '.join(config['data'])} (the run's: "
+                               f"{', '.join(stored['data'])})")
         if differences:
             raise RunError(f"{self.path}: --resume with settings that differ from its "
                            f"config.json: {'; '.join(differences)}. Resume with the run's "

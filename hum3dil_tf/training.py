@@ -31,7 +31,8 @@ import numpy as np
 import tensorflow as tf
 
 from hum3dil_tf import devices, plots
-from hum3dil_tf.config import DataConfig, check_batch_mix, num_3d_per_batch
+from hum3dil_tf.config import (DataConfig, check_batch_mix, check_data_weights,
+                               num_3d_per_batch)
 from hum3dil_tf.data import batching, pipeline, records, schema, statistics
 from hum3dil_tf.model import build_model
 from hum3dil_tf.run import MONITOR, Run, RunError, load_model
@@ -131,6 +132,25 @@ class RunRecorder(keras.callbacks.Callback):
             self.run.set_best(epoch + 1)
 
 
+class SourceValidation(keras.callbacks.Callback):
+    """With several data folders, adds to each epoch's logs the validation metrics of each
+    folder's val split on its own, val_<name>_<metric> (name: pipeline.source_names, e.g.
+    val_synthetic_mpjpe_3d_cm), beside Keras' val_<metric> of all of them together. It
+    comes before RunRecorder and TensorBoard among the callbacks, which then log them; each
+    epoch's validation then costs a second pass over the val splits.
+
+    datasets: {name: (x, y) batches of that folder's val split}."""
+
+    def __init__(self, datasets):
+        super().__init__()
+        self.datasets = datasets
+
+    def on_epoch_end(self, epoch, logs=None):
+        for name, dataset in self.datasets.items():
+            metrics = self.model.evaluate(dataset, verbose=0, return_dict=True)
+            logs.update({f"val_{name}_{key}": float(value) for key, value in metrics.items()})
+
+
 def best_epoch(history):
     """The 1-based epoch of the lowest MONITOR in history rows, or None."""
     rows = [row for row in history if math.isfinite(row.get(MONITOR, math.nan))]
@@ -175,28 +195,39 @@ class _CostEstimate(keras.callbacks.Callback):
 
 
 def check_data(data_dir, batch_size, data_config, strict=False):
-    """[RecordCount of train, of val] (records.count_records), each printed as one line.
+    """[[RecordCount of train, of val] of each dataset folder] (records.count_records), each
+    printed as one line (after the folder's path when there are several); data_dir: a
+    dataset folder, or a list of them (the sources, train.py's --data in order).
 
     Raises FileNotFoundError (no dataset.json or shards) or schema.DatasetError when the data
-    cannot train batches of batch_size drawn as data_config says: an invalid dataset.json, a
-    train split without the label kind that every batch needs, an empty val split, or, when
-    strict, a split that is not complete (a record that does not parse or has implausible
-    labels, a damaged shard, fewer or more records than declared).
+    cannot train batches of batch_size drawn as data_config says: an invalid dataset.json, no
+    train split with the label kind that every batch needs (with data_config.data_weights,
+    none of a folder whose weight is above 0), an empty val split, or, when strict, a split
+    that is not complete (a record that does not parse or has implausible labels, a damaged
+    shard, fewer or more records than declared).
     """
-    counts = list(records.count_splits(data_dir, COUNTED_SPLITS, strict).values())
-    for count in counts:
-        print(count.summary())
-    train_count, val_count = counts
+    folders = pipeline.folders(data_dir)
+    counts = []
+    for folder in folders:
+        counts.append(list(records.count_splits(folder, COUNTED_SPLITS, strict).values()))
+        for count in counts[-1]:
+            print(count.summary() if len(folders) == 1 else f"{folder}: {count.summary()}")
     num_3d = num_3d_per_batch(data_config.frac_3d, batch_size)
-    for kind, per_batch, available in (
-            ("3D-labelled", num_3d, train_count.with_3d),
-            ("2D-only", batch_size - num_3d, train_count.read - train_count.with_3d)):
-        if per_batch and not available:
+    where = ", ".join(f"{folder}/train" for folder in folders)
+    for kind, per_batch, has_3d in (("3D-labelled", num_3d, True),
+                                    ("2D-only", batch_size - num_3d, False)):
+        available = [train.with_3d if has_3d else train.read - train.with_3d
+                     for train, _ in counts]
+        needs = f"but frac_3d {data_config.frac_3d} puts {per_batch} in every batch of {batch_size}"
+        if per_batch and not any(available):
+            raise schema.DatasetError(f"{where}: no readable {kind} example, {needs}")
+        if per_batch and not any(batching.source_weights(available, data_config.data_weights)):
             raise schema.DatasetError(
-                f"{data_dir}/train: no readable {kind} example, but frac_3d "
-                f"{data_config.frac_3d} puts {per_batch} in every batch of {batch_size}")
-    if not val_count.read:
-        raise schema.DatasetError(f"{data_dir}/val: no readable example to validate on")
+                f"{where}: the {kind} examples are all in folders of weight 0 (data_weights "
+                f"{','.join(map(str, data_config.data_weights))}), {needs}")
+    for folder, (_, val_count) in zip(folders, counts):
+        if not val_count.read:
+            raise schema.DatasetError(f"{folder}/val: no readable example to validate on")
     return counts
 
 
@@ -231,10 +262,13 @@ def init_weights_from(model, path):
 def train(model_config, train_config, data_dir, run_dir, data_config=None, resume=False,
           strategy_name="default", strict=False, verbose="auto", init_from=None):
     """Trains into the run folder run_dir (module docstring); returns the history.csv rows.
-    data_config: how the batches are drawn from data_dir's train split (None: DataConfig()).
+    data_dir: a dataset folder, or a list of them (the sources: every batch draws from their
+    train splits, validation reports each apart, SourceValidation, and all together).
+    data_config: how the batches are drawn from the train splits (None: DataConfig()).
 
     Raises, before writing anything: ValueError naming the field when train_config and
-    data_config cannot train together (config.check_batch_mix); RunError when another
+    data_config cannot train together (config.check_batch_mix) or data_config's
+    data_weights are not one per folder (config.check_data_weights); RunError when another
     process trains in run_dir (its lock, Run.lock, is held while this trains) or run_dir
     cannot be written; FileNotFoundError or schema.DatasetError for data that cannot give
     those batches (check_data; strict: any damaged record); FileExistsError when run_dir
@@ -253,6 +287,7 @@ def train(model_config, train_config, data_dir, run_dir, data_config=None, resum
     """
     data_config = data_config or DataConfig()
     check_batch_mix(train_config, data_config)
+    check_data_weights(data_config, len(pipeline.folders(data_dir)))
     strategy = make_strategy(strategy_name)  # first: before any TensorFlow op
     run = Run(run_dir)
     # The chief alone writes the run folder; it holds the lock from before its checks.
@@ -276,7 +311,8 @@ def _train(strategy, run, model_config, train_config, data_config, data_dir, res
     else:
         history = []
     counts = check_data(data_dir, train_config.batch_size, data_config, strict)
-    steps = train_config.steps_per_epoch or max(1, math.ceil(counts[0].read
+    totals = [records.total(split_counts) for split_counts in zip(*counts)]
+    steps = train_config.steps_per_epoch or max(1, math.ceil(totals[0].read
                                                              / train_config.batch_size))
     chief = strategy.extended.should_checkpoint
     _wait_for_every_worker(strategy)  # every worker checked run_dir before the chief writes
@@ -288,7 +324,8 @@ def _train(strategy, run, model_config, train_config, data_config, data_dir, res
             # The untrained model predicts the mean training pose (layers.JointHead).
             prior_m, unlabelled = statistics.pose_prior_box_m(data_dir, "train")
             if unlabelled:
-                print(f"{data_dir}/train: joints {unlabelled} have no 3D label; the "
+                where = ", ".join(f"{folder}/train" for folder in pipeline.folders(data_dir))
+                print(f"{where}: joints {unlabelled} have no 3D label; the "
                       "untrained model predicts them at the box centre")
             network.set_pose_prior(prior_m)
             if init_from:
@@ -300,24 +337,26 @@ def _train(strategy, run, model_config, train_config, data_config, data_dir, res
         run.write_config(config)
         run.set_best(best_epoch(history))
 
-    val_data = pipeline.eval_dataset(data_dir, "val", model_config, train_config.batch_size)
-    # Without the metadata: fit would read it as sample weights, and tf.distribute cannot
-    # split the string ids across replicas.
-    val_data = _shard_by_data(val_data.map(lambda x, y, metadata: (x, y)))
+    folders = pipeline.folders(data_dir)
+    val_data = _validation_data(folders, model_config, train_config.batch_size)
     print(devices.describe_devices())
     scratch = contextlib.nullcontext() if chief else tempfile.TemporaryDirectory(
         prefix="hum3dil-worker-")
     with scratch as scratch_dir:
-        recorder = RunRecorder(run, history, counts, scratch_dir)
+        recorder = RunRecorder(run, history, totals, scratch_dir)
         callbacks = [recorder, _CostEstimate(max(0, train_config.epochs - start_epoch) * steps,
                                              on_gpu=bool(tf.config.list_physical_devices("GPU")))]
         if chief:
             callbacks.insert(1, keras.callbacks.TensorBoard(run.logs_dir))
+        if len(folders) > 1:  # first: the recorder and TensorBoard log what it adds
+            callbacks.insert(0, SourceValidation({
+                name: _validation_data(folder, model_config, train_config.batch_size)
+                for name, folder in zip(pipeline.source_names(folders), folders)}))
         cache = batching.ExampleCache() if data_config.cache_examples else None
         for epoch in range(start_epoch, train_config.epochs):
             dataset = train_batches(data_dir, model_config, train_config.batch_size,
                                     data_config, train_config.seed * EPOCH_SEED_STRIDE + epoch,
-                                    cache)
+                                    cache, [train for train, _ in counts])
             if cache is not None and epoch == start_epoch:
                 print(cache.summary())
             task.fit(_shard_by_data(dataset), validation_data=val_data, initial_epoch=epoch,
@@ -338,13 +377,25 @@ def _train(strategy, run, model_config, train_config, data_config, data_dir, res
     return history
 
 
-def train_batches(data_dir, model_config, batch_size, data_config, seed, cache=None):
-    """pipeline.train_dataset of data_dir's train split drawn as data_config says, with seed;
-    cache: None, or the batching.ExampleCache that data_config.cache_examples asks for."""
+def train_batches(data_dir, model_config, batch_size, data_config, seed, cache=None,
+                  counts=None):
+    """pipeline.train_dataset of the train split of data_dir (a folder, or a list of them)
+    drawn as data_config says, with seed; cache: None, or the batching.ExampleCache that
+    data_config.cache_examples asks for; counts: None, or each folder's RecordCount of train
+    (check_data), which several folders need (None: counted again)."""
     return pipeline.train_dataset(
         data_dir, "train", model_config, batch_size, frac_3d=data_config.frac_3d,
         point_buckets=data_config.point_buckets, augment=data_config.augment, seed=seed,
-        cache=cache)
+        cache=cache, data_weights=data_config.data_weights, counts=counts)
+
+
+def _validation_data(data_dir, model_config, batch_size):
+    """The (x, y) batches of the val split of data_dir (a folder, or a list of them: their
+    examples together), for fit and evaluate."""
+    val_data = pipeline.eval_dataset(data_dir, "val", model_config, batch_size)
+    # Without the metadata: fit would read it as sample weights, and tf.distribute cannot
+    # split the string ids across replicas.
+    return _shard_by_data(val_data.map(lambda x, y, metadata: (x, y)))
 
 
 def _history_before(run, history, start_epoch):

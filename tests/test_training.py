@@ -173,7 +173,8 @@ def test_a_config_json_that_training_does_not_write_is_named(stored, tmp_path):
     run = Run(str(tmp_path / "run"))
     run.write_config(stored)
     with pytest.raises(RunError, match="config.json: expected an object with model, train and "
-                                       r"data_config \(objects\) and data \(a folder\)"):
+                                       r"data_config \(objects\) and data \(a folder, or a "
+                                       r"list of them\)"):
         run.read_config()
 
 
@@ -196,7 +197,7 @@ def test_a_run_with_the_example_cache_decodes_once_and_trains(synthetic_data, tm
                                                               capsys):
     rows = _train(tiny_model_config(), _train_config(), synthetic_data, str(tmp_path / "run"),
                   data_config=DataConfig(cache_examples=True), verbose=0)
-    train_count, _ = training.check_data(synthetic_data, 4, DATA_CONFIG)
+    [(train_count, _)] = training.check_data(synthetic_data, 4, DATA_CONFIG)
     held = [line for line in capsys.readouterr().out.splitlines() if line.startswith("held")]
     assert len(held) == 1  # the first epoch decodes, the second reads the cache
     assert held[0].startswith(f"held {train_count.read} decoded examples in memory")
@@ -208,7 +209,7 @@ def test_data_is_counted_once_and_checked_before_training(synthetic_data, tmp_pa
     data = tmp_path / "data"
     shutil.copytree(synthetic_data, data)
     (data / "train" / "train-random.tfrecord").write_bytes(np.random.default_rng(0).bytes(5000))
-    train_count, val_count = training.check_data(str(data), 4, DATA_CONFIG)
+    [(train_count, val_count)] = training.check_data(str(data), 4, DATA_CONFIG)
     assert train_count.damaged_shards == ("train-random.tfrecord",) and val_count.complete
     assert "damaged shards end early: train-random.tfrecord" in capsys.readouterr().out
     with pytest.raises(schema.DatasetError, match="train: not every declared record was read"):

@@ -1,11 +1,16 @@
 """Training batches from two endless streams of examples, the 3D-labelled and the 2D-only:
-the exact per-batch mix, the point buckets, and the example cache.
+the exact per-batch mix, the sources' shares, the point buckets, and the example cache.
 
 Mix: each stream is batched at its own size, n3 = round(frac_3d * B) (halves round up,
 config.num_3d_per_batch) and B - n3, and each batch zips one of each (`mix_batches`), so
 EVERY batch holds exactly n3 3D-labelled examples. The 3D examples sit in evenly spaced slots
 of the batch (`mixed_order`), so the contiguous per-replica slices that tf.distribute cuts
 from a global batch share them fairly.
+
+Sources (several dataset folders): each stream draws its examples from the folders that hold
+examples of its kind, example by example at random (`source_weights`: in proportion to their
+counts of that kind, or by weights given), before it is batched; so the mix above holds
+whatever the sources, and only the make-up of each part varies from batch to batch.
 
 Point buckets (`point_buckets` K > 0): a batch is padded to the smallest of K point counts
 (`point_bucket_sizes`) that holds its largest example, not to max_points, so that a step
@@ -40,6 +45,18 @@ def point_bucket_sizes(max_points, num_buckets):
         raise ValueError(f"point_buckets: expected 1 to max_points ({max_points}) buckets, got "
                          f"{num_buckets}")
     return tuple(-(-i * max_points // num_buckets) for i in range(1, num_buckets + 1))
+
+
+def source_weights(counts, weights=()):
+    """The share of each source in the stream of one kind (3D-labelled or 2D-only): counts[i]
+    is source i's number of examples of that kind, weights (DataConfig.data_weights) its
+    weight, or () for weights in proportion to the counts. A source without such an example
+    gets 0 and the others are renormalised to sum to 1; all 0 when no source with such an
+    example has a weight above 0."""
+    raw = [float(weight) if count > 0 else 0.0
+           for count, weight in zip(counts, weights or counts)]
+    total = sum(raw)
+    return [weight / total if total > 0 else 0.0 for weight in raw]
 
 
 def mixed_order(num_3d, batch_size):

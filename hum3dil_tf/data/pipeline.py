@@ -18,8 +18,16 @@ stateless, drawn from `seed`: datasets built with the same seed give the same ba
 ExampleCache (batching) each stream is decoded once and drawn from memory, then points are
 sampled and augmented as above.
 
+Several sources (a list of dataset folders): each of the two streams draws its examples from
+the folders' streams of its kind (one per folder, as above, seeded apart) at random in
+proportion to their sizes or to weights given (tf.data's sample_from_datasets;
+batching.source_weights), then is batched: every batch keeps its exact 3D share. With one
+folder the batches are those of a single dataset, draw for draw. `source_names` names the
+folders for the reports.
+
 Evaluation: one pass in a fixed order (a record from each shard in turn, shards in file
-order), no shuffle, no augmentation; the last batch may be smaller. Its batches are
+order; the shards of several folders one list, folder after folder), no shuffle, no
+augmentation; the last batch may be smaller. Its batches are
 (x, y, metadata), metadata {`id` (string [B]), `class` (string [B], "pedestrian" or
 "cyclist"), `num_points` (int32 [B], the points of the record before trimming), `box_2d`
 (float32 [B, 4], the camera box, px), `box_3d` (float32 [B, 7], the labelled box, whatever
@@ -28,23 +36,27 @@ with a seed drawn from the example's id, so an example is always sampled alike.
 """
 
 import functools
+import os
+import re
 
 import tensorflow as tf
 
 from hum3dil_tf.config import DataConfig, num_3d_per_batch
-from hum3dil_tf.data import batching, decoding, records
+from hum3dil_tf.data import batching, decoding, records, schema
 from hum3dil_tf.data.augment import augment_example
 
 
 
 
 def train_dataset(root, split, config, batch_size, *, frac_3d=DataConfig.frac_3d,
-                  point_buckets=0, augment=False, seed=None, shuffle_buffer=1024, cache=None):
-    """Endless training batches (x, y) of split `split` of the dataset folder `root`, each
-    with exactly round(frac_3d * batch_size) 3D-labelled examples (module docstring).
+                  point_buckets=0, augment=False, seed=None, shuffle_buffer=1024, cache=None,
+                  data_weights=(), counts=None):
+    """Endless training batches (x, y) of split `split` of the dataset folder `root` (or of
+    several), each with exactly round(frac_3d * batch_size) 3D-labelled examples (module
+    docstring).
 
     Args:
-      root: dataset folder (DIR/{train,val,test}/*.tfrecord).
+      root: dataset folder (DIR/{train,val,test}/*.tfrecord), or a list of them: the sources.
       split: "train", "val" or "test".
       config: a ModelConfig (or anything with max_points, crop_height_px, crop_width_px).
       batch_size: B.
@@ -57,6 +69,10 @@ def train_dataset(root, split, config, batch_size, *, frac_3d=DataConfig.frac_3d
       shuffle_buffer: records held by each shuffle buffer (without a cache).
       cache: None decodes every record at each draw; a batching.ExampleCache decodes each
         once and holds it (the streams then shuffle in full on each pass).
+      data_weights: with several folders, the weight of each in the 3D and in the 2D part of
+        a batch, () for in proportion to its examples of the kind (batching.source_weights).
+      counts: with several folders, the records.RecordCount of split of each (None: counted
+        here, one pass over each); one folder needs neither.
 
     Raises:
       FileNotFoundError: no shards in root/split.
@@ -69,7 +85,11 @@ def train_dataset(root, split, config, batch_size, *, frac_3d=DataConfig.frac_3d
         raise ValueError(f"frac_3d: expected a fraction in [0, 1], got {frac_3d}")
     bucket_sizes = (batching.point_bucket_sizes(config.max_points, point_buckets)
                     if point_buckets else None)
-    files = records.shard_files(root, split)
+    roots = folders(root)
+    files = [records.shard_files(folder, split) for folder in roots]
+    if len(roots) > 1 and counts is None:
+        counts = [records.count_records(folder, split, schema.read_dataset_info(folder))
+                  for folder in roots]
     num_3d = num_3d_per_batch(frac_3d, batch_size)
     window = batching.BUCKET_WINDOW_BATCHES if point_buckets else 1
     streams = []
@@ -77,20 +97,51 @@ def train_dataset(root, split, config, batch_size, *, frac_3d=DataConfig.frac_3d
         if not size:
             continue
         kind = "3D-labelled" if has_3d else "2D-only"
-        missing = (f"{root}/{split} has no usable {kind} examples, but frac_3d={frac_3d} puts "
+        where = (f"{roots[0]}/{split} has" if len(roots) == 1 else
+                 f"none of {', '.join(f'{folder}/{split}' for folder in roots)} has")
+        missing = (f"{where} no usable {kind} examples, but frac_3d={frac_3d} puts "
                    f"{size} of them in every batch of {batch_size}")
-        stream_seed = None if seed is None else seed + int(has_3d)
-        streams.append(_training_stream(files, has_3d, size * window, config, augment,
-                                        stream_seed, shuffle_buffer, missing, cache))
+        if len(roots) == 1:
+            stream_seed = None if seed is None else seed + int(has_3d)
+            stream = _training_stream(files[0], has_3d, config, augment, stream_seed,
+                                      shuffle_buffer, missing, cache)
+        else:
+            kind_counts = [count.with_3d if has_3d else count.read - count.with_3d
+                           for count in counts]
+            stream = _sources_stream(files, has_3d, batching.source_weights(
+                kind_counts, data_weights), config, augment, seed, shuffle_buffer, missing,
+                cache)
+        streams.append(stream.batch(size * window, drop_remainder=True))
     batches = batching.mix_batches(streams, num_3d, batch_size, bucket_sizes,
                                    seed=None if seed is None else seed + 2)
     return batches.prefetch(tf.data.AUTOTUNE)
 
 
+def folders(root):
+    """[root] for one dataset folder, the list of them for several (a list or tuple)."""
+    return list(root) if isinstance(root, (list, tuple)) else [root]
+
+
+def source_names(roots):
+    """A short name for each dataset folder of roots, for reports and history columns
+    (val_<name>_mpjpe_3d_cm): its folder's name, each character but letters, digits and _
+    replaced by _; where two would be alike, the names of the folders above are put before
+    each (a/data, b/data: a_data, b_data), and failing that (names alike all the way up) the
+    whole path's and its position (a_x_y_1, a_x_y_2 for a/x-y and a/x_y)."""
+    parts = [[re.sub(r"\W", "_", part) for part in os.path.abspath(root).split(os.sep) if part]
+             or ["root"] for root in roots]
+    for depth in range(1, max(len(p) for p in parts) + 1):
+        names = ["_".join(p[-depth:]) for p in parts]
+        if len(set(names)) == len(names):
+            return names
+    return [f"{'_'.join(p)}_{i + 1}" for i, p in enumerate(parts)]
+
+
 def eval_dataset(root, split, config, batch_size, *, seed=None, bad_records=None,
                  box_noise=None):
     """One ordered pass of batches (x, y, metadata) over split `split` of the dataset folder
-    `root` (module docstring); root, split, config and batch_size as train_dataset's.
+    `root` (module docstring); root (one folder or several), split, config and batch_size as
+    train_dataset's.
 
     seed: None or an int: an example's point sample depends only on it and the example's id.
     bad_records: a records.BadRecords that counts and logs the skipped records (None: they
@@ -102,7 +153,7 @@ def eval_dataset(root, split, config, batch_size, *, seed=None, bad_records=None
     """
     if batch_size < 1:
         raise ValueError(f"batch_size: expected >= 1, got {batch_size}")
-    files = records.shard_files(root, split)
+    files = [path for folder in folders(root) for path in records.shard_files(folder, split)]
     checked = records.checked_records(files, shuffle_files=False, seed=None,
                                       reporter=bad_records)
     decode = decoding.evaluation_decoder(config.crop_height_px, config.crop_width_px,
@@ -112,10 +163,9 @@ def eval_dataset(root, split, config, batch_size, *, seed=None, bad_records=None
     return examples.batch(batch_size).prefetch(tf.data.AUTOTUNE)
 
 
-def _training_stream(files, has_3d, size, config, augment, seed, shuffle_buffer, missing,
-                     cache):
-    """Endless batches of `size` examples with (has_3d) or without 3D labels; with an
-    ExampleCache, drawn from its decoded examples (a full shuffle on each pass)."""
+def _training_stream(files, has_3d, config, augment, seed, shuffle_buffer, missing, cache):
+    """Endless (x, y) examples with (has_3d) or without 3D labels; with an ExampleCache,
+    drawn from its decoded examples (a full shuffle on each pass)."""
     decode = decoding.decoder(config.crop_height_px, config.crop_width_px)
     # repeat() ends only when the stream is empty; then the next element raises.
     raising = _raising(missing).map(decode)
@@ -131,9 +181,32 @@ def _training_stream(files, has_3d, size, config, augment, seed, shuffle_buffer,
         examples = examples.repeat()
     seeds = tf.data.Dataset.random(seed=seed).batch(2)
     to_inputs = _training_inputs(config.max_points, augment)
-    examples = tf.data.Dataset.zip((examples.concatenate(raising), seeds)).map(
+    return tf.data.Dataset.zip((examples.concatenate(raising), seeds)).map(
         to_inputs, num_parallel_calls=tf.data.AUTOTUNE)
-    return examples.batch(size, drop_remainder=True)
+
+
+# Several sources: source i's stream of a kind is seeded seed + (1 if 3D else 0)
+# + SOURCE_SEED_STRIDE * i, the draw among them seed + 3 + (1 if 3D else 0) (seed + 2 orders
+# the bucket windows): no two alike.
+SOURCE_SEED_STRIDE = 5
+
+
+def _sources_stream(files, has_3d, weights, config, augment, seed, shuffle_buffer, missing,
+                    cache):
+    """Endless (x, y) examples of one kind drawn from the sources (files: the shards of each)
+    with weights (batching.source_weights), each source's stream that of _training_stream;
+    a source of weight 0 is left out, and with every weight 0 each source's stream raises
+    `missing` at its first draw."""
+    chosen = [i for i, weight in enumerate(weights) if weight > 0] or range(len(files))
+    streams = [_training_stream(files[i], has_3d, config, augment,
+                                None if seed is None else seed + int(has_3d)
+                                + SOURCE_SEED_STRIDE * i, shuffle_buffer, missing, cache)
+               for i in chosen]
+    if len(streams) == 1:
+        return streams[0]
+    shares = [weights[i] for i in chosen] if any(weights) else None
+    return tf.data.Dataset.sample_from_datasets(
+        streams, shares, seed=None if seed is None else seed + 3 + int(has_3d))
 
 
 @functools.lru_cache(maxsize=None)  # traced once per process and setting (decoding.decoder)

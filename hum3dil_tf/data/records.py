@@ -144,6 +144,18 @@ class RecordCount:
                 "damaged_shards": list(self.damaged_shards)}
 
 
+def total(counts):
+    """The RecordCount of one split over several dataset folders, from each folder's: the
+    sums (declared None when a folder declares none), damaged shards of them all."""
+    declared = [count.declared for count in counts]
+    return RecordCount(counts[0].split, None if None in declared else sum(declared),
+                       sum(count.read for count in counts),
+                       sum(count.with_3d for count in counts),
+                       sum(count.skipped for count in counts),
+                       tuple(shard for count in counts for shard in count.damaged_shards),
+                       sum(count.implausible for count in counts))
+
+
 TFRECORD_FRAMING_BYTES = 16  # per record: length (8), its CRC (4), the data's CRC (4)
 
 

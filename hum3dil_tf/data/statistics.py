@@ -29,9 +29,12 @@ def mean_pose_box_m(data_dir, split="train"):
 def pose_prior_box_m(data_dir, split="train"):
     """The pose an untrained model predicts (HUM3DIL.set_pose_prior): mean_pose_box_m's mean
     of each joint that the split labels in 3D, the box centre (0, 0, 0) for each joint that
-    it never labels (every joint of a split without 3D labels). Returns ([14, 3] float32 m,
+    it never labels (every joint of a split without 3D labels). data_dir: a dataset folder,
+    or a list of them (the mean over all their splits' labels). Returns ([14, 3] float32 m,
     the indices of the joints never labelled)."""
-    total_m, count = _labelled_sums(data_dir, split)
+    folders = data_dir if isinstance(data_dir, (list, tuple)) else [data_dir]
+    sums = [_labelled_sums(folder, split) for folder in folders]
+    total_m, count = sum(total for total, _ in sums), sum(count for _, count in sums)
     prior_m = np.divide(total_m, count[:, None], out=np.zeros_like(total_m),
                         where=count[:, None] > 0)
     return prior_m.astype(np.float32), np.flatnonzero(count == 0).tolist()
