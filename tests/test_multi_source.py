@@ -296,8 +296,12 @@ def test_eval_prints_a_block_per_source_and_all_together(mixed_run, synthetic_da
                                                          two_d_data, tmp_path, capsys):
     run, _, _ = mixed_run
     metrics = tmp_path / "metrics.json"
-    eval_cli.main(["--run", run, "--split", "val", "--json", str(metrics)])
+    eval_cli.main(["--run", run, "--split", "val", "--json", str(metrics),
+                   "--out", str(tmp_path / "report")])
     out = capsys.readouterr().out
+    names = pipeline.source_names([two_d_data, synthetic_data])
+    for folder in ("", *names):
+        assert (tmp_path / "report" / folder / "report.md").is_file()
     titles = [line for line in out.splitlines() if " on " in line and "labels" in line]
     assert titles == [f"{run}/best.keras on {two_d_data}/val, annotated labels",
                       f"{run}/best.keras on {synthetic_data}/val, annotated labels",
@@ -305,7 +309,6 @@ def test_eval_prints_a_block_per_source_and_all_together(mixed_run, synthetic_da
                       "annotated labels"]
     assert out.count("MPJPE 3D") == 3
     summary = json.loads(metrics.read_text())
-    names = pipeline.source_names([two_d_data, synthetic_data])
     assert list(summary["sources"]) == names
     counts = [summary["sources"][name]["num_examples"] for name in names]
     assert summary["num_examples"] == sum(counts) == summary["records"]["read"]
