@@ -349,3 +349,35 @@ def test_a_bad_rig_file_ends_the_generator_in_one_line_writing_nothing(tmp_path,
             "python -m hum3dil_tf.data.synthetic: error: argument --rig: "), lines
         assert expected in lines[0]
         assert not out.exists()
+
+
+def test_generated_own_frames_through_a_rig_are_written_as_frame_folders(tmp_path, capsys):
+    from hum3dil_tf.data.synthetic import own_frames
+
+    out = tmp_path / "frames"
+    own_frames.main(["--rig", "kitti", "--out", str(out), "--num", "1", "--seed", "4",
+                     "--pedestrians", "2", "--workers", "1", "--no-progress"])
+    folder = out / "frame-00000"
+    assert sorted(p.name for p in folder.iterdir()) == [
+        "boxes.json", "calibration.json", "image.png", "keypoints_2d.json", "points.bin"]
+    people = json.loads((folder / "keypoints_2d.json").read_text())
+    assert len(people) == 2 and all(set(p) == {"keypoints", "bbox"} for p in people)
+    cal = calibration_lib.read_calibration(str(folder / "calibration.json"))
+    assert cal.image_size == (round(1242 * 960 / 1242), round(375 * 960 / 1242))
+    assert capsys.readouterr().out.strip() == f"1 frames: {out}"
+    with pytest.raises(SystemExit) as stopped:  # a folder that holds frames already
+        own_frames.main(["--rig", "kitti", "--out", str(out), "--num", "1"])
+    assert stopped.value.code == 2
+    assert "is not empty" in capsys.readouterr().err
+
+
+def test_predict_takes_a_rig_with_the_demo_only(capsys, tmp_path):
+    import predict
+
+    parser = predict.make_parser()
+    for flag in ("--rig", "--camera"):
+        with pytest.raises(SystemExit):
+            predict.parse_args(parser, ["--data", str(tmp_path), "--out", "o", flag, "kitti"])
+        assert f"argument {flag}: only with --demo" in capsys.readouterr().err
+    args = predict.parse_args(parser, ["--demo", "--rig", "nuscenes", "--out", "o"])
+    assert args.rig == "nuscenes"

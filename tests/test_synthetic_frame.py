@@ -187,3 +187,26 @@ def test_the_files_read_back_to_the_frame(frame, written):
         np.testing.assert_array_equal(label["keypoints_3d"], joints)
         assert label["visibility"] == visibility.tolist()
         assert label["joint_names"] == list(keypoints.LASER_NAMES)
+
+
+@pytest.mark.parametrize("form", ["coco", "ids"])
+def test_a_frame_written_as_an_own_frame_reads_back_with_its_labels(frame, tmp_path, form):
+    """write_own_frame's folder, read as the own-frame converter reads it: every person's
+    COCO labels are the frame's 2D keypoints (WOD px = OpenCV px + 0.5; the forehead has no
+    COCO joint), matched to their own box in the detector form; the 3D labels are exact."""
+    from hum3dil_tf.data.own import folder as own_folder
+
+    path = frame_lib.write_own_frame(str(tmp_path / "f"), frame, form=form, with_3d=True,
+                                     sequence="drive-1")
+    read = own_folder.read_frame(own_folder.frame_folder(path), min_iou=0.3)
+    assert read.folder.sequence == "drive-1" and not read.unmatched_2d
+    assert sorted(read.labels_2d) == sorted(box.id for box in frame.boxes)
+    for box, uv, visibility in zip(frame.boxes, frame.keypoints_2d,
+                                   frame.keypoints_2d_visibility):
+        read_uv, read_visibility = read.labels_2d[box.id]
+        np.testing.assert_array_equal(read_visibility[:13], visibility[:13])
+        assert read_visibility[13] == keypoints.NOT_LABELLED
+        labelled = visibility[:13] > 0
+        np.testing.assert_allclose(read_uv[:13][labelled], uv[:13][labelled] + 0.5, atol=1e-9)
+    for box, joints in zip(frame.boxes, frame.keypoints_3d):
+        np.testing.assert_array_equal(read.labels_3d[box.id][0], joints)
