@@ -45,7 +45,7 @@ from typing import Optional
 import numpy as np
 
 from hum3dil_tf import geometry_np
-from hum3dil_tf.frames import FrameInputError, calibration as calibration_lib
+from hum3dil_tf.frames import FrameInputError, _load_json, calibration as calibration_lib
 from hum3dil_tf.rig import CAMERA_IDS
 
 SHIPPED_RIGS = ("waymo", "kitti", "nuscenes")
@@ -381,12 +381,7 @@ def read_rig(name_or_path):
         raise RigFileError(f"{path}: expected a rig file or a shipped rig "
                            f"({', '.join(SHIPPED_RIGS)}), got no such file")
     try:
-        with open(path, encoding="utf-8") as f:
-            values = json.load(f)
-    except json.JSONDecodeError as error:
-        raise RigFileError(f"{path}: expected JSON (a rig file), got {error.msg} at line "
-                           f"{error.lineno} column {error.colno}") from None
-    except UnicodeDecodeError as error:
-        raise RigFileError(f"{path}: expected UTF-8 JSON (a rig file), got undecodable bytes "
-                           f"at byte {error.start}") from None
+        values = _load_json(path, "a rig file")
+    except FrameInputError as error:
+        raise RigFileError(str(error)) from None
     return rig_from_dict(values, source=path)
