@@ -24,6 +24,7 @@ from test_pipeline import has_3d_labels, make_split
 
 CONFIG = ModelConfig(crop_height_px=16, crop_width_px=8, max_points=16)
 BATCH, NUM_3D = 8, 3  # frac_3d 0.375
+GLOBAL_SEED = 20261225  # TensorFlow's global seed for the fingerprints
 
 
 @pytest.fixture(scope="module")
@@ -86,23 +87,29 @@ def test_one_source_gives_the_batches_it_gave_before(sources):
     """Fingerprints of the first batches of one folder (its examples' boxes and points, in
     order, as bytes) as the pipeline gave them before several folders could be mixed."""
     root = sources["mixed"][0]
-    expected = {  # from the pipeline before several sources, on the same data and seeds
-        "plain": "c6da7a89c8c23f21e835eea39ac058109680062f6afc3c05f07758ef2b78702f",
-        "buckets": "a97bf66a8eb1d6db6f1a071b71b4f1b9831d65e6cf952843ade648b746f6d222",
-        "cache": "70cf1ec5b4e1c107eab989177ad33b63d36912512a4d6750cc2c70c148f291dc",
+    expected = {  # from the pipeline before several sources (5da12d8), the same data and seeds
+        "plain": "400336f149587eb2ebb8404e43aedfdd9888599080072d0bd05cb8b34808087b",
+        "buckets": "ddcbda4aa48fe8715c7536cf58421a45f7765d9dac12f25509b850789438d846",
+        "cache": "d7d5272ea2b7e8346b7484fce1ab645e6b532fa03af9245acce0c21098531fee",
     }
     assert single_source_fingerprints(root) == expected
+    tf.random.set_seed(GLOBAL_SEED)
     as_list = pipeline.train_dataset([root], "train", CONFIG, BATCH, frac_3d=0.375, seed=5)
     assert fingerprint(as_list) == expected["plain"]
 
 
 def single_source_fingerprints(root):
-    """{setting: fingerprint} of one folder's training batches in three settings."""
+    """{setting: fingerprint} of one folder's training batches in three settings, each made
+    after TensorFlow's global seed is set to GLOBAL_SEED (the pipeline's seeded ops draw from
+    it and their own seed: a test that ran before in the process must not change them)."""
     options = {"plain": {}, "buckets": {"point_buckets": 4},
                "cache": {"cache": batching.ExampleCache()}}
-    return {name: fingerprint(pipeline.train_dataset(root, "train", CONFIG, BATCH,
-                                                     frac_3d=0.375, seed=5, **kwargs))
-            for name, kwargs in options.items()}
+    fingerprints = {}
+    for name, kwargs in options.items():
+        tf.random.set_seed(GLOBAL_SEED)
+        fingerprints[name] = fingerprint(pipeline.train_dataset(
+            root, "train", CONFIG, BATCH, frac_3d=0.375, seed=5, **kwargs))
+    return fingerprints
 
 
 def fingerprint(dataset, count=2 * batching.BUCKET_WINDOW_BATCHES):
