@@ -122,6 +122,24 @@ def test_unet_output_shape_and_paper_parameter_count():
         UNet(filters=(4, 8, 16)).build((1, 20, 8, 4))
 
 
+def test_unet_graph_is_remapped_without_a_grappler_error(capfd):
+    """TensorFlow's Grappler remapper optimizes the U-Net's graph, forward and backward,
+    without "remapper failed" (it logs that on stderr and then skips every fusion)."""
+    unet = UNet(filters=(4, 8, 16), output_dim=5)
+    images = _floats(2, 16, 8, 4)
+    unet(images)
+
+    @tf.function
+    def step(x):
+        with tf.GradientTape() as tape:
+            loss = tf.reduce_sum(unet(x, training=True) ** 2)
+        return unet(x, training=False), tape.gradient(loss, unet.trainable_variables)
+
+    outputs, gradients = step(images)
+    assert outputs.shape == (2, 16, 8, 5) and all(g is not None for g in gradients)
+    assert "remapper failed" not in capfd.readouterr().err
+
+
 def test_unet_features_see_the_whole_crop():
     """The bottleneck is 4 x 2 cells for a 32 x 16 input: a change in the top-left pixel
     reaches the bottom-right output, through the residual blocks alone."""

@@ -128,7 +128,13 @@ class UNet(keras.layers.Layer):
     @staticmethod
     def _block_convs(block, x, training):
         for conv, norm in zip(block["convs"], block["norms"]):
-            x = norm(conv(keras.ops.relu(x)), training=training)
+            # ReLU written as max(x, 0): a block's input is the residual sum of the block
+            # before, which also feeds this block's residual path. TensorFlow's Grappler
+            # remapper fuses Conv2D + BiasAdd + Add + Relu into one op even when the Add has
+            # that second consumer, then fails on the graph ("remapper failed ... fanout ...
+            # exist for missing node .../add") and skips every fusion of it; Maximum is not
+            # fused into the convolution, so the rest of the graph is remapped.
+            x = norm(conv(keras.ops.maximum(x, 0.0)), training=training)
         return x
 
     def call(self, images, training=None):
