@@ -20,7 +20,7 @@ import os  # noqa: E402
 import tqdm  # noqa: E402
 
 from hum3dil_tf import cli, rigs  # noqa: E402
-from hum3dil_tf.data.synthetic import frame as frame_lib  # noqa: E402
+from hum3dil_tf.data.synthetic import frame as frame_lib, generator  # noqa: E402
 
 SEED_STRIDE = 1_000_000  # frame k of seed S is make_frame's seed S * SEED_STRIDE + k
 
@@ -29,7 +29,7 @@ def write_frame_folder(job):
     """Writes frame k (job: out_dir, rig name or file, k, seed, camera, pedestrians, label
     noise, with_3d) as DIR/frame-<k>; returns its folder."""
     out_dir, rig, k, seed, camera, pedestrians, label_noise, with_3d = job
-    frame = frame_lib.make_frame(seed * SEED_STRIDE + k, pedestrians, rig=rigs.read_rig(rig),
+    frame = frame_lib.make_frame(seed * SEED_STRIDE + k, pedestrians, rig=generator.load_rig(rig),
                                  camera=camera, label_noise=label_noise)
     return frame_lib.write_own_frame(os.path.join(out_dir, f"frame-{k:05d}"), frame,
                                      with_3d=with_3d)
